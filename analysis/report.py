@@ -13,6 +13,8 @@ table, APA sentences, pooled means or the significant effects), a summary, and t
 
 from __future__ import annotations
 
+import importlib
+
 import logging
 import math
 from collections.abc import Sequence
@@ -395,6 +397,27 @@ def _summary(results: list[_AnovaResult], design: _Design) -> _Block:
 
 # -- the report -------------------------------------------------------------------------------
 
+#: The other studies' reports: protocol ids that share a report -> "module:function". A store
+#: is reported by the entry whose ids include all of its sessions' protocols.
+STUDY_REPORTS: dict[tuple[str, ...], str] = {
+    ("target-acquisition", "balance"): "analysis.report_cursor:write_cursor_report",
+    ("aan-grasp",): "analysis.report_glove:write_glove_report",
+    ("esf-grasp-sets",): "analysis.report_esf:write_esf_report",
+    ("gesture-elm",): "analysis.report_gesture:write_gesture_report",
+    ("motion-patterns-svm",): "analysis.report_patterns:write_patterns_report",
+}
+
+
+def _study_writer(ids: set[str]) -> Any:
+    """The report function for a store holding sessions of the protocols ``ids`` (None for
+    the force-tracking study, which this module reports)."""
+    for group, target in STUDY_REPORTS.items():
+        if ids and ids <= set(group):
+            module, name = target.split(":")
+            return getattr(importlib.import_module(module), name)
+    return None
+
+
 def write_report(store_path: str | Path, out_dir: str | Path) -> Path:
     """Write ``report.html``, ``report.md`` and ``figures/*.png`` for a force-tracking store.
 
@@ -439,22 +462,16 @@ def write_report(store_path: str | Path, out_dir: str | Path) -> Path:
         if not sessions:
             raise AnalysisError(f"store {str(store_path)!r} holds no session; run one first")
         ids = {s["protocol_id"] for s in sessions}
-        from analysis.report_cursor import PROTOCOL_IDS, write_cursor_report
-
-        if ids <= set(PROTOCOL_IDS):
+        writer = _study_writer(ids)
+        if writer is not None:
             reader.close()
-            return write_cursor_report(store_path, out_dir)
-        from analysis.report_glove import PROTOCOL_ID as GLOVE_ID
-        from analysis.report_glove import write_glove_report
-
-        if ids == {GLOVE_ID}:
-            reader.close()
-            return write_glove_report(store_path, out_dir)
+            return writer(store_path, out_dir)
         other = sorted(ids - {STUDY_PROTOCOL_ID})
         if other:
+            known = [p for group in STUDY_REPORTS for p in group]
             raise AnalysisError(f"write_report handles the {STUDY_PROTOCOL_ID!r} study and the "
-                                f"studies {list(PROTOCOL_IDS) + [GLOVE_ID]}, each in a store of "
-                                f"its own, but the store holds protocol(s) {sorted(ids)}")
+                                f"studies {known}, each in a store of its own, but the store "
+                                f"holds protocol(s) {sorted(ids)}")
         fig_dir.mkdir(parents=True, exist_ok=True)
         hashes = {s["protocol_sha256"] for s in sessions}
         if len(hashes) > 1:

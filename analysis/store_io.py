@@ -205,6 +205,28 @@ def _glove_rows(reader: StoreReader, attempt: dict[str, Any],
     return rows
 
 
+#: Columns of a ``gesture`` row (smart-glove study, paper 003), in order.
+GESTURE_COLUMNS = ["gesture", "label", "repetition", "predicted", "predicted_label", "correct",
+                   "sample_accuracy", "n_samples", "gripper_command", "gripper_sent", "handover",
+                   "hold_start_s", "hold_end_s"]
+
+
+def _gesture_rows(reader: StoreReader, attempt: dict[str, Any],
+                  results: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The row of a completed ``gesture`` trial: the prompted gesture, the ELM's majority
+    vote over the hold window (``predicted``), ``correct`` (0/1), the fraction of the window's
+    samples classified correctly, and the gripper command it sent (``gripper_sent`` 0 when
+    rate-limited or ``none``)."""
+    rows = []
+    for res in results:
+        missing = [k for k in ("gesture", "predicted", "correct") if k not in res]
+        if missing:
+            raise AnalysisError(f"attempt {attempt['id']}: gesture result row lacks {missing}")
+        row = {k: res.get(k) for k in GESTURE_COLUMNS}
+        rows.append({k: v for k, v in row.items() if k not in attempt["conditions"]})
+    return rows
+
+
 #: Kind of a measurement trial -> function building its ``trials_table`` rows.
 KIND_ROWS: dict[str, RowBuilder] = {"track-force-levels": _force_level_rows,
                                     "reach-target": _reach_rows,
@@ -213,6 +235,64 @@ KIND_ROWS: dict[str, RowBuilder] = {"track-force-levels": _force_level_rows,
                                     "grasp-estimate": _glove_rows,
                                     "reference-force": _glove_rows,
                                     "aan-grasp": _glove_rows}
+KIND_ROWS["gesture"] = _gesture_rows
+
+#: Columns of a ``motion-pattern-svm`` row, in order: the recording session's number over the
+#: schedule (1-based) and ``block#repetition``, the row label of the paper's Table 6 / Fig. 6b
+#: ((I), (II), (I,III), (II,III), (I,IV), (II,IV)), the training clustering (I or II), the
+#: proof set (III, IV, empty for a training ratio), the data set measured (threshold, steady,
+#: raw, transient), the pattern number, the success ratio (0..1), the samples, the correct
+#: ones, and the SVM's C, gamma (V^-2) and grid-search accuracy.
+PATTERN_COLUMNS = ["session_index", "session_key", "row", "training", "proof", "dataset",
+                   "pattern", "success_ratio", "n_samples", "n_correct", "C", "gamma",
+                   "cv_accuracy"]
+
+
+def _pattern_rows(reader: StoreReader, attempt: dict[str, Any],
+                  results: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Rows of a completed ``motion-pattern-svm`` attempt: one per (Table 6 row, pattern), as
+    the trial computed them from the session's recordings."""
+    rows = []
+    for res in results:
+        missing = [k for k in PATTERN_COLUMNS if k not in res]
+        if missing:
+            raise AnalysisError(f"attempt {attempt['id']} (subject {attempt['subject']!r}): "
+                                f"motion-pattern-svm result row lacks {missing}")
+        row = {k: res[k] for k in PATTERN_COLUMNS}
+        rows.append({k: v for k, v in row.items() if k not in attempt["conditions"]})
+    return rows
+
+
+KIND_ROWS["motion-pattern-svm"] = _pattern_rows
+
+#: Columns of an ``esf-grasp`` row (ESF grasp sets, paper 001), in order: the object and the
+#: condition (NESF, WESF, WVM; condition columns when they are block factors), the repetition
+#: (1-based grasp of that object in that condition), grasp type, target grade (1..6), weight
+#: (g), ``success`` (1: lifted with no slip), ``outcome`` (lifted, slipped, no-contact), the
+#: closure force F_C reached, the largest loaded motor's base-joint torque at the lift and the
+#: peak over the grasp (N m as printed), the grade that torque codes, the time from the lift
+#: cue to the slip (s, empty without one) and the grasp's duration (s, without the rest that
+#: fills its slot).
+ESF_COLUMNS = ["object", "condition", "repetition", "grasp_type", "target_grade", "weight_g",
+               "success", "outcome", "closure", "hold_torque_nm", "peak_torque_nm",
+               "coded_grade", "slip_after_s", "duration_s"]
+
+
+def _esf_rows(reader: StoreReader, attempt: dict[str, Any],
+              results: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The row of a completed ``esf-grasp`` trial: one grasp, as the trial measured it."""
+    rows = []
+    for res in results:
+        missing = [k for k in ("object", "condition", "repetition", "success") if k not in res]
+        if missing:
+            raise AnalysisError(f"attempt {attempt['id']} (subject {attempt['subject']!r}): "
+                                f"esf-grasp result row lacks {missing}")
+        row = {k: res.get(k) for k in ESF_COLUMNS}
+        rows.append({k: v for k, v in row.items() if k not in attempt["conditions"]})
+    return rows
+
+
+KIND_ROWS["esf-grasp"] = _esf_rows
 
 
 def trials_table(reader: StoreReader) -> pd.DataFrame:

@@ -10,12 +10,15 @@ driver's ``_write_*`` hook sees them: no protocol or controller can bypass a lim
 from __future__ import annotations
 
 import logging
+import time
 from abc import ABC, abstractmethod
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 
-from .safety import GloveLimits, HandLimits, VibrationLimits
+from .safety import (GloveLimits, GripperLimits, HandLimits, ProstheticHandLimits,
+                     StimulationCommand, StimulationLimits, VibrationLimits, VibrationMotorLimits)
 
 __all__ = [
     "DeviceError",
@@ -29,6 +32,13 @@ __all__ = [
     "VibrotactileActuator",
     "GloveActuator",
     "Display",
+    "SmartGloveSource",
+    "GripperOutput",
+    "GRIPPER_COMMANDS",
+    "ElectrotactileStimulator",
+    "ProstheticHand",
+    "VibrationMotorArray",
+    "PROSTHESIS_GRASP_TYPES",
 ]
 
 logger = logging.getLogger(__name__)
@@ -66,6 +76,24 @@ class Device(ABC):
     def __init__(self, role: str) -> None:
         self.role = role
         self.is_open = False
+        #: session clock (s) for command rate limits; the rig sets it (monotonic time if None)
+        self.command_clock: Callable[[], float] | None = None
+        #: commands not sent because they came sooner than ``min_command_interval_s``
+        self.rate_limited = 0
+        self._last_command_s: dict[Any, float] = {}
+
+    def _command_allowed(self, interval_s: float, key: Any = None) -> bool:
+        """The command rate limit: False (and counted) if a command on ``key`` was sent less
+        than ``interval_s`` ago; 0 means no limit. Safe-state commands never ask."""
+        if interval_s <= 0.0:
+            return True
+        now = self.command_clock() if self.command_clock is not None else time.monotonic()
+        last = self._last_command_s.get(key)
+        if last is not None and now - last < interval_s - 1e-9:
+            self.rate_limited += 1
+            return False
+        self._last_command_s[key] = now
+        return True
 
     def open(self) -> None:
         self.is_open = True
@@ -93,6 +121,13 @@ class InputDevice(Device):
     @abstractmethod
     def read(self) -> SampleBlock:
         """Return every sample that arrived since the last call (never blocks)."""
+
+    def silent_for(self) -> float | None:
+        """Seconds (monotonic wall time) since data last arrived from the device, counted from
+        :meth:`open` before the first sample; None when the driver has nothing to watch (a
+        simulated device cannot go silent). The session's input watchdog reads this every
+        control tick."""
+        return None
 
 
 class EmgSource(InputDevice):
@@ -122,10 +157,15 @@ class HandActuator(Device):
         Joint velocity and position limits enforced on every command.
     """
 
+    #: what :meth:`safe_state` does: "hold" stops every joint where it is; "open" drives every
+    #: joint open at a quarter of the velocity limit (the hand's own joint limits end the motion)
+    safe_mode: str = "hold"
+
     def __init__(self, role: str, n_joints: int, limits: HandLimits) -> None:
         super().__init__(role)
         self.n_joints = n_joints
         self.limits = limits
+        self._sent_velocity = [0.0] * n_joints
 
     def command_joint_velocity(self, qdot_rad_s: np.ndarray) -> list[float]:
         """Send joint velocity references (rad/s), clipped to the limits; return what was sent."""
@@ -137,12 +177,21 @@ class HandActuator(Device):
         if len(safe) != self.n_joints:
             raise DeviceError(f"{self.role}: joint velocity command has {len(safe)} values; "
                               f"expected {self.n_joints} (one per joint)")
+        if not self._command_allowed(self.limits.min_command_interval_s):
+            return self._sent_velocity
         self._write_joint_velocity(safe)
+        self._sent_velocity = safe
         return safe
 
     def safe_state(self) -> None:
-        """Stop every joint (hold the current posture)."""
-        self._write_joint_velocity([0.0] * self.n_joints)
+        """Stop every joint (``safe_mode = "hold"``, the default) or open the hand slowly
+        (``"open"``), as the session script configures it."""
+        if self.safe_mode == "open":
+            v = -0.25 * self.limits.max_joint_velocity_rad_s
+            self._sent_velocity = [v] * self.n_joints
+        else:
+            self._sent_velocity = [0.0] * self.n_joints
+        self._write_joint_velocity(list(self._sent_velocity))
 
     @abstractmethod
     def _write_joint_velocity(self, qdot_rad_s: list[float]) -> None:
@@ -168,6 +217,7 @@ class GloveActuator(Device):
         super().__init__(role)
         self.fingers = list(fingers)
         self.limits = limits
+        self._sent_forces = [0.0] * len(self.fingers)
 
     def command_forces(self, forces_n: "list[float]") -> list[float]:
         """Send one force per finger (N), clipped to [0, cap]; return what was sent."""
@@ -178,12 +228,16 @@ class GloveActuator(Device):
             safe = self.limits.clip_forces(forces_n)
         except (TypeError, ValueError):
             raise DeviceError(f"{self.role}: finger forces {forces_n!r} are not numbers") from None
+        if not self._command_allowed(self.limits.min_command_interval_s):
+            return self._sent_forces
         self._write_forces(safe)
+        self._sent_forces = safe
         return safe
 
     def safe_state(self) -> None:
         """No force on any finger."""
-        self._write_forces([0.0] * len(self.fingers))
+        self._sent_forces = [0.0] * len(self.fingers)
+        self._write_forces(list(self._sent_forces))
 
     @abstractmethod
     def _write_forces(self, forces_n: list[float]) -> None:
@@ -204,6 +258,8 @@ class VibrotactileActuator(Device):
     def vibrate(self, on_s: float) -> float:
         """Vibrate for ``on_s`` seconds (clipped to the limits); return what was sent."""
         safe = self.limits.clip_on_duration(on_s)
+        if not self._command_allowed(self.limits.min_command_interval_s):
+            return 0.0
         self._write_vibrate(safe)
         return safe
 
@@ -221,3 +277,382 @@ class Display(Device):
     @abstractmethod
     def show(self, **state: Any) -> None:
         """Update the named fields of the display (e.g. ``cue="close"``, ``error_sign=-1``)."""
+
+
+# -- smart glove (paper 003) and robot gripper ----------------------------------------------------
+
+
+#: Commands a gripper accepts, and what the safe state may be.
+GRIPPER_COMMANDS = ("open", "close", "release")
+GRIPPER_SAFE_STATES = ("hold", "open")
+
+
+class SmartGloveSource(InputDevice):
+    """A smart glove (paper 003): two flex sensors and a thumb FSR, one sample per line.
+
+    ``read`` returns the raw ADC codes, shape (n_samples, 3), columns ``index, middle, fsr``
+    (units ``"counts"``): ADS1015 12-bit codes for the flex sensors, the board's 10-bit
+    ``analogRead`` code for the FSR. Drivers parse the glove's lines with
+    :mod:`devices.smart_glove`, the one definition of the line protocol.
+
+    Attributes
+    ----------
+    rejected_lines : int
+        Lines that did not parse (see :class:`devices.smart_glove.SampleAssembler`).
+    lost_samples : int
+        Samples missing from the sequence counter.
+    """
+
+    channels = ["index", "middle", "fsr"]
+    units = "counts"
+
+    def __init__(self, role: str, rate_hz: float) -> None:
+        super().__init__(role)
+        self.rate_hz = float(rate_hz)
+        self.rejected_lines = 0
+        self.lost_samples = 0
+
+
+class GripperOutput(Device):
+    """A robot gripper commanded by name: ``open``, ``close`` or ``release``.
+
+    ``release`` opens the gripper to let a person take the object it holds (a hand-over);
+    ``open`` opens it with nothing in it. The public :meth:`command` checks the name, applies
+    the rate limit of :class:`~devices.safety.GripperLimits` and keeps a log of every request.
+
+    Parameters
+    ----------
+    role : str
+    limits : GripperLimits
+    safe_state : {"hold", "open"}, default "hold"
+        What :meth:`safe_state` does. ``"hold"`` stops the gripper where it is and keeps any
+        grasp: an emergency stop, a watchdog trip or a rest must not drop an object onto a
+        person or pull it out of a hand mid hand-over. ``"open"`` opens it, for set-ups where
+        a finger caught in the jaws is the bigger risk.
+
+    Attributes
+    ----------
+    log : list of (t_s, name, status)
+        Every command asked for, with the session time and ``"sent"`` or
+        ``"rate-limited"``; :meth:`drain_log` hands it over.
+    """
+
+    def __init__(self, role: str, limits: GripperLimits, safe_state: str = "hold") -> None:
+        super().__init__(role)
+        if safe_state not in GRIPPER_SAFE_STATES:
+            raise DeviceError(f"{role}: Invalid value for the 'safe_state' parameter. Allowed "
+                              f"values are 'hold', 'open', but got {safe_state!r} instead.")
+        self.limits = limits
+        self.safe_mode = safe_state
+        self.log: list[tuple[float, str, str]] = []
+        self._last_sent_s: float | None = None
+
+    def command(self, name: str, t_s: float) -> bool:
+        """Ask for ``name`` at session time ``t_s``; return True if it was sent.
+
+        Raises
+        ------
+        DeviceError
+            ``name`` is not one of ``open, close, release``, or ``t_s`` is not a finite
+            number.
+
+        Notes
+        -----
+        A command less than ``limits.min_interval_s`` after the last one sent is not sent;
+        it is logged as ``"rate-limited"`` and False is returned.
+        """
+        if not isinstance(name, str) or name not in GRIPPER_COMMANDS:
+            raise DeviceError(f"{self.role}: unknown gripper command {name!r}; expected one of "
+                              f"{', '.join(repr(c) for c in GRIPPER_COMMANDS)}")
+        try:
+            t = float(t_s)
+        except (TypeError, ValueError):
+            t = float("nan")
+        if not np.isfinite(t):
+            raise DeviceError(f"{self.role}: gripper command time {t_s!r} is not a finite "
+                              "number of seconds")
+        if not self.limits.allows(t, self._last_sent_s):
+            self.log.append((t, name, "rate-limited"))
+            logger.info("%s: %r at %.3f s not sent: %.3f s after the last command (limit "
+                        "%.3f s)", self.role, name, t, t - self._last_sent_s,
+                        self.limits.min_interval_s)
+            return False
+        self._write_command(name)
+        self._last_sent_s = t
+        self.log.append((t, name, "sent"))
+        return True
+
+    def drain_log(self) -> list[tuple[float, str, str]]:
+        """The log since the last call (and clear it)."""
+        out, self.log = self.log, []
+        return out
+
+    def safe_state(self) -> None:
+        """Hold (stop where it is, keep the grasp) or open, as configured; never rate-limited."""
+        self._write_command(self.safe_mode)
+
+    @abstractmethod
+    def _write_command(self, name: str) -> None:
+        """Send ``open``, ``close``, ``release`` or ``hold`` to the hardware."""
+
+
+# -- electrotactile stimulator, prosthetic hand and vibration motors (paper 001) -----------------
+
+#: Grasp types a prosthetic hand can preshape for.
+PROSTHESIS_GRASP_TYPES = ("grasp", "hook", "pinch")
+
+
+def _default_grades() -> tuple:
+    """Table 1 of paper 001 (imported when first needed: ``models`` loads SciPy)."""
+    from models.esf import GRADES
+
+    return GRADES
+
+
+def _channel_index(role: str, labels: list[str], channel: "int | str") -> int:
+    if isinstance(channel, str):
+        if channel in labels:
+            return labels.index(channel)
+        raise DeviceError(f"{role}: unknown channel {channel!r}; expected one of {labels}")
+    if isinstance(channel, bool) or not isinstance(channel, int) or not 0 <= channel < len(labels):
+        raise DeviceError(f"{role}: channel {channel!r} does not exist; expected "
+                          f"0..{len(labels) - 1} or one of {labels}")
+    return channel
+
+
+def _grade_number(role: str, grade: object, n: int) -> int:
+    if isinstance(grade, bool) or not isinstance(grade, (int, np.integer)) or not 0 <= grade <= n:
+        raise DeviceError(f"{role}: grade {grade!r} is not an integer from 0 (off) to {n}")
+    return int(grade)
+
+
+class ElectrotactileStimulator(Device):
+    """An electro-cutaneous stimulator, one electrode per channel (paper 001: A thumb, B index,
+    C the other three fingers), each driven with a grade of the stimulation table.
+
+    Every public method passes through :class:`~devices.safety.StimulationLimits`: no grade,
+    frequency, duty cycle, current or voltage a caller asks for reaches the driver's
+    ``_write_channel`` hook above the caps. The safe state is every channel off.
+
+    Parameters
+    ----------
+    role : str
+    channels : list of str
+        Electrode labels, e.g. ``["A", "B", "C"]``; as many as ``limits.n_channels``.
+    limits : StimulationLimits
+    grades : tuple of models.esf.StimulationGrade, optional
+        The grade table (default: Table 1 of paper 001).
+    current_ma, voltage_v : float
+        Stimulation amplitude asked for with each grade (clipped to the caps).
+    """
+
+    def __init__(self, role: str, channels: list[str], limits: StimulationLimits, *,
+                 grades: "tuple | None" = None, current_ma: float = 8.0,
+                 voltage_v: float = 20.0) -> None:
+        super().__init__(role)
+        if len(channels) != limits.n_channels:
+            raise DeviceError(f"{role}: {len(channels)} channel labels {channels} for a "
+                              f"stimulator with {limits.n_channels} channels")
+        self.channels = list(channels)
+        self.limits = limits
+        self.grades = tuple(grades) if grades is not None else _default_grades()
+        self.current_ma = float(current_ma)
+        self.voltage_v = float(voltage_v)
+        self.state: list[StimulationCommand] = [StimulationCommand(i, 0.0, 0.0, 0.0, 0.0)
+                                                for i in range(len(self.channels))]
+
+    def request(self, channel: "int | str", frequency_hz: float, duty: float, current_ma: float,
+                voltage_v: float) -> StimulationCommand:
+        """Drive ``channel`` with a raw waveform request, brought inside the caps; return what
+        was sent (an unknown channel is a :class:`DeviceError`)."""
+        i = _channel_index(self.role, self.channels, channel)
+        cmd = self.limits.clip(i, frequency_hz, duty, current_ma, voltage_v)
+        if not self._command_allowed(self.limits.min_command_interval_s, key=i):
+            return self.state[i]
+        self._write_channel(cmd)
+        self.state[i] = cmd
+        return cmd
+
+    def stimulate(self, channel: "int | str", grade: int) -> StimulationCommand:
+        """Drive ``channel`` with ``grade`` (1..6; 0 switches it off); return what was sent.
+
+        A grade outside the table switches the channel off and raises :class:`DeviceError`.
+        """
+        i = _channel_index(self.role, self.channels, channel)
+        try:
+            g = _grade_number(self.role, grade, len(self.grades))
+        except DeviceError:
+            self.request(i, 0.0, 0.0, 0.0, 0.0)
+            raise
+        if g == 0:
+            return self.request(i, 0.0, 0.0, 0.0, 0.0)
+        row = self.grades[g - 1]
+        return self.request(i, row.frequency_hz, row.duty, self.current_ma, self.voltage_v)
+
+    def set_grades(self, grades: "list[int] | tuple[int, ...]") -> list[StimulationCommand]:
+        """One grade per channel (0: off), in channel order; return what was sent."""
+        if len(grades) != len(self.channels):
+            self.off()
+            raise DeviceError(f"{self.role}: {len(grades)} grades {list(grades)} for channels "
+                              f"{self.channels}; expected one each")
+        return [self.stimulate(i, g) for i, g in enumerate(grades)]
+
+    def off(self) -> None:
+        """Every channel off."""
+        for i in range(len(self.channels)):
+            off = StimulationCommand(i, 0.0, 0.0, 0.0, 0.0)
+            self._write_channel(off)
+            self.state[i] = off
+
+    def safe_state(self) -> None:
+        """Every channel off."""
+        self.off()
+
+    @abstractmethod
+    def _write_channel(self, command: StimulationCommand) -> None:
+        """Send one channel's already-limited command to the hardware."""
+
+
+class ProstheticHand(Device):
+    """A prosthetic hand with one motor per finger group (HIT/DLR Prosthetic Hand II: thumb,
+    index, the other three fingers), a position sensor per motor and a torque sensor at each
+    motor's base joint.
+
+    Commands: :meth:`preshape` for a grasp type, :meth:`close_fingers` with a closing force
+    per motor, :meth:`open_hand`. The per-motor cap of
+    :class:`~devices.safety.ProstheticHandLimits` is applied in :meth:`close_fingers` before
+    the driver's hook sees the command. The safe state stops every motor's squeeze (closing
+    force 0, posture held) without opening the hand, so that an emergency stop does not drop
+    what the hand holds.
+
+    Parameters
+    ----------
+    role : str
+    motors : list of str
+    limits : ProstheticHandLimits
+    """
+
+    def __init__(self, role: str, motors: list[str], limits: ProstheticHandLimits) -> None:
+        super().__init__(role)
+        self.motors = list(motors)
+        self.limits = limits
+        self._sent_close = [0.0] * len(self.motors)
+
+    def preshape(self, grasp_type: str) -> None:
+        """Drive the fingers to the preshape of ``grasp_type`` (grasp, hook or pinch)."""
+        if grasp_type not in PROSTHESIS_GRASP_TYPES:
+            raise DeviceError(f"{self.role}: unknown grasp type {grasp_type!r}; expected one of "
+                              f"{', '.join(PROSTHESIS_GRASP_TYPES)}")
+        self._write_preshape(grasp_type)
+
+    def close_fingers(self, torques_nm: "list[float] | tuple[float, ...]") -> list[float]:
+        """Close each motor with a force (base-joint torque, N m as the paper prints it),
+        clipped to ``[0, max_torque_nm]``; return what was sent. (Not :meth:`Device.close`,
+        which closes the connection.)"""
+        if len(torques_nm) != len(self.motors):
+            raise DeviceError(f"{self.role}: {len(torques_nm)} closing forces for motors "
+                              f"{self.motors}; expected one each")
+        try:
+            safe = self.limits.clip_torques(list(torques_nm))
+        except (TypeError, ValueError):
+            raise DeviceError(f"{self.role}: closing forces {torques_nm!r} are not numbers") \
+                from None
+        if not self._command_allowed(self.limits.min_command_interval_s):
+            return self._sent_close
+        self._write_close(safe)
+        self._sent_close = safe
+        return safe
+
+    def open_hand(self) -> None:
+        """Open the fingers (let go; the paper's "unclench"). Not :meth:`Device.open`, which
+        opens the connection."""
+        self._write_open_hand()
+
+    def safe_state(self) -> None:
+        """No closing force on any motor; the posture is held."""
+        self._sent_close = [0.0] * len(self.motors)
+        self._write_close(list(self._sent_close))
+
+    @abstractmethod
+    def _write_preshape(self, grasp_type: str) -> None:
+        ...
+
+    @abstractmethod
+    def _write_close(self, torques_nm: list[float]) -> None:
+        ...
+
+    @abstractmethod
+    def _write_open_hand(self) -> None:
+        ...
+
+    @abstractmethod
+    def positions(self) -> np.ndarray:
+        """Latest motor positions (rad), shape (n_motors,)."""
+
+    @abstractmethod
+    def torques(self) -> np.ndarray:
+        """Latest base-joint torques (N m as printed in paper 001), shape (n_motors,)."""
+
+
+class VibrationMotorArray(Device):
+    """Vibration motors, one per finger group, each driven at the pulse frequency of a
+    stimulation grade (the vibrotactile condition of paper 001 codes the same grades as the
+    electrotactile one). Frequencies pass through
+    :class:`~devices.safety.VibrationMotorLimits`; the safe state is every motor off.
+
+    Parameters
+    ----------
+    role : str
+    motors : list of str
+    limits : VibrationMotorLimits
+    grades : tuple of models.esf.StimulationGrade, optional
+        Grade -> frequency (default: Table 1 of paper 001).
+    """
+
+    def __init__(self, role: str, motors: list[str], limits: VibrationMotorLimits, *,
+                 grades: "tuple | None" = None) -> None:
+        super().__init__(role)
+        if len(motors) != limits.n_motors:
+            raise DeviceError(f"{role}: {len(motors)} motor labels {motors} for an array of "
+                              f"{limits.n_motors} motors")
+        self.motors = list(motors)
+        self.limits = limits
+        self.grades = tuple(grades) if grades is not None else _default_grades()
+        self.frequencies_hz = [0.0] * len(self.motors)
+
+    def vibrate(self, motor: "int | str", grade: int) -> float:
+        """Drive ``motor`` at the frequency of ``grade`` (0: off); return the frequency sent.
+        A grade outside the table switches the motor off and raises :class:`DeviceError`."""
+        i = _channel_index(self.role, self.motors, motor)
+        try:
+            g = _grade_number(self.role, grade, len(self.grades))
+        except DeviceError:
+            self._send(i, 0.0)
+            raise
+        return self._send(i, 0.0 if g == 0 else self.grades[g - 1].frequency_hz)
+
+    def set_grades(self, grades: "list[int] | tuple[int, ...]") -> list[float]:
+        """One grade per motor (0: off), in motor order; return the frequencies sent."""
+        if len(grades) != len(self.motors):
+            self.off()
+            raise DeviceError(f"{self.role}: {len(grades)} grades {list(grades)} for motors "
+                              f"{self.motors}; expected one each")
+        return [self.vibrate(i, g) for i, g in enumerate(grades)]
+
+    def off(self) -> None:
+        for i in range(len(self.motors)):
+            self._send(i, 0.0)
+
+    def safe_state(self) -> None:
+        """Every motor off."""
+        self.off()
+
+    def _send(self, i: int, frequency_hz: float) -> float:
+        f = self.limits.clip(i, frequency_hz)
+        self._write_frequency(i, f)
+        self.frequencies_hz[i] = f
+        return f
+
+    @abstractmethod
+    def _write_frequency(self, motor: int, frequency_hz: float) -> None:
+        """Send one motor's already-limited frequency (0: off) to the hardware."""

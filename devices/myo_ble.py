@@ -26,6 +26,7 @@ import logging
 import math
 import sys
 import threading
+import time
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -188,8 +189,10 @@ class _SampleBuffer:
         self._n_channels = n_channels
         self._capacity = capacity
         self.overflow_samples = 0
+        self.last_push = time.monotonic()   # monotonic time of the last samples (or creation)
 
     def push(self, t_s: np.ndarray, data: np.ndarray) -> None:
+        self.last_push = time.monotonic()
         with self._lock:
             self._chunks.append((t_s, data))
             self._n += len(t_s)
@@ -738,6 +741,9 @@ class MyoEmg(_ArmbandRole, EmgSource):
         """EMG that arrived since the last call, shape (n_samples, 8); never blocks."""
         return self.armband._emg_buf.drain()
 
+    def silent_for(self) -> float | None:
+        return time.monotonic() - self.armband._emg_buf.last_push
+
 
 class MyoImu(_ArmbandRole, ImuSource):
     """Orientation quaternion (w, x, y, z), acceleration (g) and angular rate (deg/s) at 50 Hz;
@@ -754,6 +760,9 @@ class MyoImu(_ArmbandRole, ImuSource):
     def read(self) -> SampleBlock:
         """IMU samples that arrived since the last call, shape (n_samples, 10); never blocks."""
         return self.armband._imu_buf.drain()
+
+    def silent_for(self) -> float | None:
+        return time.monotonic() - self.armband._imu_buf.last_push
 
 
 class MyoVibration(_ArmbandRole, VibrotactileActuator):

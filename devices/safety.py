@@ -11,7 +11,17 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["HandLimits", "VibrationLimits", "GloveLimits", "StimulationLimits", "StimulationCommand"]
+def check_interval(limits: object) -> None:
+    """``min_command_interval_s``: the shortest time between two commands a device sends
+    (0: no limit). A command sooner than that after the last one sent is not sent; the safe
+    state is never limited."""
+    v = getattr(limits, "min_command_interval_s")
+    if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+        raise ValueError(f"min_command_interval_s must be a number of seconds >= 0; got {v!r}")
+
+
+__all__ = ["check_interval", "HandLimits", "VibrationLimits", "GloveLimits", "StimulationLimits", "StimulationCommand",
+           "GripperLimits", "ProstheticHandLimits", "VibrationMotorLimits"]
 
 
 @dataclass(frozen=True)
@@ -25,8 +35,10 @@ class HandLimits:
     """
 
     max_joint_velocity_rad_s: float = 3.0
+    min_command_interval_s: float = 0.0
 
     def __post_init__(self) -> None:
+        check_interval(self)
         v = self.max_joint_velocity_rad_s
         if not (math.isfinite(v) and v > 0):
             raise ValueError(f"max_joint_velocity_rad_s must be a positive number; got {v!r}")
@@ -48,8 +60,10 @@ class VibrationLimits:
     """A vibration motor may be on for at most ``max_on_s`` per command."""
 
     max_on_s: float = 1.0
+    min_command_interval_s: float = 0.0
 
     def __post_init__(self) -> None:
+        check_interval(self)
         if not (math.isfinite(self.max_on_s) and self.max_on_s > 0):
             raise ValueError(f"max_on_s must be a positive number; got {self.max_on_s!r}")
 
@@ -65,8 +79,10 @@ class GloveLimits:
     """A glove finger may be commanded at most ``max_finger_force_n``; never a pull."""
 
     max_finger_force_n: float = 10.0
+    min_command_interval_s: float = 0.0
 
     def __post_init__(self) -> None:
+        check_interval(self)
         v = self.max_finger_force_n
         if not (math.isfinite(v) and v > 0):
             raise ValueError(f"max_finger_force_n must be a positive number; got {v!r}")
@@ -103,8 +119,10 @@ class StimulationLimits:
     max_voltage_v: float = 20.0
     max_frequency_hz: float = 120.0
     max_duty: float = 0.3
+    min_command_interval_s: float = 0.0
 
     def __post_init__(self) -> None:
+        check_interval(self)
         for name in ("max_current_ma", "max_voltage_v", "max_frequency_hz", "max_duty"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
@@ -136,3 +154,82 @@ class StimulationLimits:
             return off
         return StimulationCommand(ch, f, d, box(i, self.max_current_ma),
                                   box(abs(v), self.max_voltage_v))
+
+
+@dataclass(frozen=True)
+class GripperLimits:
+    """A robot gripper takes at most one command per ``min_interval_s``.
+
+    A command that comes sooner after the last one sent is not sent (a classifier flickering
+    between gestures must not make the gripper chatter open and shut). The safe state is not
+    rate-limited.
+    """
+
+    min_interval_s: float = 0.5
+
+    def __post_init__(self) -> None:
+        v = self.min_interval_s
+        if not (math.isfinite(v) and v >= 0):
+            raise ValueError(f"min_interval_s must be a number >= 0; got {v!r}")
+
+    def allows(self, t_s: float, last_sent_s: float | None) -> bool:
+        """Whether a command at ``t_s`` may be sent after one sent at ``last_sent_s``."""
+        return last_sent_s is None or t_s - last_sent_s >= self.min_interval_s - 1e-9
+
+
+@dataclass(frozen=True)
+class ProstheticHandLimits:
+    """Per-motor cap of a prosthetic hand's closing force (HIT/DLR Prosthetic Hand II).
+
+    The closing force of each motor is commanded, and measured by its base-joint torque
+    sensor, in the unit of the paper's Table 1 (printed as N m). The cap (1.2, not stated in
+    the paper: above the open top band of grade 6, > 0.85) is hard: every command is clipped
+    to ``[0, max_torque_nm]`` and a non-finite value (a controller fault) becomes 0.
+    """
+
+    max_torque_nm: float = 1.2
+    min_command_interval_s: float = 0.0
+
+    def __post_init__(self) -> None:
+        check_interval(self)
+        v = self.max_torque_nm
+        if not (math.isfinite(v) and v > 0):
+            raise ValueError(f"max_torque_nm must be a positive number; got {v!r}")
+
+    def clip_torques(self, torques_nm: "list[float]") -> list[float]:
+        """Each motor to [0, max]; a non-finite command becomes 0."""
+        v = self.max_torque_nm
+        return [(0.0 if f < 0.0 else (v if f > v else f)) if f - f == 0.0 else 0.0
+                for f in (float(x) for x in torques_nm)]
+
+
+@dataclass(frozen=True)
+class VibrationMotorLimits:
+    """Caps of an array of vibration motors driven at a pulse frequency each (paper 001's
+    vibrotactile condition codes the stimulation grades as vibration frequencies).
+
+    A request above ``max_frequency_hz`` is clipped to it; a negative or non-finite request
+    or an unknown motor switches the motor off.
+    """
+
+    n_motors: int = 3
+    max_frequency_hz: float = 120.0
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.n_motors, int) and self.n_motors > 0):
+            raise ValueError(f"n_motors must be a positive integer; got {self.n_motors!r}")
+        v = self.max_frequency_hz
+        if not (math.isfinite(v) and v > 0):
+            raise ValueError(f"max_frequency_hz must be a positive number; got {v!r}")
+
+    def clip(self, motor: int, frequency_hz: float) -> float:
+        """The frequency (Hz) motor ``motor`` may be driven at; 0 is off."""
+        if isinstance(motor, bool) or not isinstance(motor, int) or not 0 <= motor < self.n_motors:
+            return 0.0
+        try:
+            f = float(frequency_hz)
+        except (TypeError, ValueError):
+            return 0.0
+        if not math.isfinite(f) or f <= 0.0:
+            return 0.0
+        return min(f, self.max_frequency_hz)

@@ -14,7 +14,8 @@ from devices.clock import Clock
 from .plan import PlanEntry
 from .schema import Protocol
 
-__all__ = ["Prompter", "ModelStore", "Rig", "Recorder", "TrialContext", "TrialFailed"]
+__all__ = ["Prompter", "ModelStore", "Rig", "Recorder", "TrialContext", "TrialFailed",
+           "EmergencyStopped"]
 
 logger = logging.getLogger(__name__)
 
@@ -25,6 +26,15 @@ class TrialFailed(RuntimeError):
     def __init__(self, reason: str) -> None:
         super().__init__(reason)
         self.reason = reason
+
+
+class EmergencyStopped(KeyboardInterrupt):
+    """The experimenter stopped the trial (Ctrl-C or the console key); the actuators are
+    already safe. The runner marks the attempt and asks what to do next."""
+
+    def __init__(self, source: str) -> None:
+        super().__init__(source)
+        self.source = source
 
 
 class Prompter(TypingProtocol):

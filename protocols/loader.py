@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import hashlib
 import tomllib
+import types
 import typing
 from dataclasses import dataclass
 from pathlib import Path
@@ -59,60 +60,68 @@ def read_toml(path: str | Path) -> tuple[dict[str, Any], str]:
     return data, text
 
 
-def _fields_at(model: type[BaseModel], loc: tuple[str | int, ...]) -> list[str]:
-    """Names of the fields valid at ``loc`` (for 'did you mean' suggestions)."""
+def _walk(model: type[BaseModel], loc: tuple[str | int, ...]) -> tuple[tuple[str | int, ...], Any]:
+    """Follow an error location through the schema.
+
+    Returns the location as the user wrote it (without the union-member tags pydantic inserts,
+    e.g. ``track-force-levels`` in ``blocks[0].trials[0].track-force-levels.levels_n``) and the
+    type found at its end (None if the location leaves the schema).
+    """
+    shown: list[str | int] = []
     current: Any = model
     for part in loc:
-        if isinstance(part, int):
-            continue
-        current = _unwrap(current)
+        current = _strip_optional(current)
+        origin = typing.get_origin(current)
         if isinstance(current, type) and issubclass(current, BaseModel):
-            field = current.model_fields.get(part)
-            if field is None:
-                return []
-            current = field.annotation
-        elif isinstance(current, list):  # union of models: tag is the part
-            match = [m for m in current if _kind_of(m) == part]
-            if not match:
-                return []
-            current = match[0]
+            field = current.model_fields.get(str(part))
+            current = field.annotation if field is not None else None
+        elif origin in (list, tuple):
+            current = typing.get_args(current)[0] if typing.get_args(current) else None
+        elif origin is dict:
+            current = typing.get_args(current)[1] if typing.get_args(current) else None
+        elif origin in (typing.Union, types.UnionType):
+            members = [m for m in typing.get_args(current) if part in _tags_of(m)]
+            if members:
+                current = members[0]
+                continue                      # the tag is not part of what the user wrote
+            current = None
         else:
-            return []
-    current = _unwrap(current)
+            current = None
+        shown.append(part)
+    return tuple(shown), current
+
+
+def _strip_optional(tp: Any) -> Any:
+    """Strip Annotated and ``X | None`` (a union of models is kept)."""
+    while True:
+        origin = typing.get_origin(tp)
+        if origin is typing.Annotated:
+            tp = typing.get_args(tp)[0]
+        elif origin in (typing.Union, types.UnionType):
+            args = [a for a in typing.get_args(tp) if a is not type(None)]
+            if len(args) == 1:
+                tp = args[0]
+            else:
+                return tp
+        else:
+            return tp
+
+
+def _fields_at(model: type[BaseModel], loc: tuple[str | int, ...]) -> list[str]:
+    """Names of the fields valid at ``loc`` (for 'did you mean' suggestions)."""
+    current = _strip_optional(_walk(model, loc)[1])
     if isinstance(current, type) and issubclass(current, BaseModel):
         return list(current.model_fields)
     return []
 
 
-def _kind_of(model: Any) -> str | None:
-    field = getattr(model, "model_fields", {}).get("kind")
-    if field is None:
-        return None
-    args = typing.get_args(field.annotation)
-    return args[0] if args else None
-
-
-def _unwrap(tp: Any) -> Any:
-    """Strip Annotated / Optional / list / dict wrappers down to a model or list of models."""
-    while True:
-        origin = typing.get_origin(tp)
-        args = typing.get_args(tp)
-        if origin is typing.Annotated:
-            tp = args[0]
-        elif origin in (list, tuple) and args:
-            tp = args[0]
-        elif origin is dict and args:
-            tp = args[1]
-        elif origin in (typing.Union, getattr(__import__("types"), "UnionType", None)):
-            models = [a for a in args if isinstance(a, type) and issubclass(a, BaseModel)]
-            if len(models) == 1:
-                tp = models[0]
-            elif models:
-                return models
-            else:
-                return tp
-        else:
-            return tp
+def _tags_of(model: Any) -> tuple[str, ...]:
+    """The discriminator values (``kind`` or ``driver``) a union member accepts."""
+    fields = getattr(model, "model_fields", {})
+    for name in ("kind", "driver"):
+        if name in fields:
+            return tuple(str(a) for a in typing.get_args(fields[name].annotation))
+    return ()
 
 
 def _describe(value: Any) -> str:
@@ -124,28 +133,29 @@ def _message(model: type[BaseModel], err: dict[str, Any]) -> str:
     loc = tuple(err["loc"])
     etype = err["type"]
     key = format_key_path(loc)
+    # drop the union-member tag pydantic inserts in the location (e.g. 'track-force-levels')
+    shown = format_key_path(_walk(model, loc)[0])
     if etype == "extra_forbidden":
         parent = loc[:-1]
         valid = _fields_at(model, parent)
         hint = did_you_mean(str(loc[-1]), valid)
         listing = f" Valid keys here: {', '.join(valid)}." if valid else ""
-        return f"{key}: unknown key '{loc[-1]}'.{hint}{listing}"
+        return f"{shown}: unknown key '{loc[-1]}'.{hint}{listing}"
     if etype == "missing":
-        return f"{key}: required key is missing"
+        return f"{shown}: required key is missing"
     if etype in ("union_tag_invalid", "union_tag_not_found"):
         ctx = err.get("ctx", {})
         tag = ctx.get("tag", err.get("input"))
         expected = ctx.get("expected_tags", "")
+        field = str(ctx.get("discriminator", "'kind'")).strip("'")
         if etype == "union_tag_not_found":
-            return f"{key}: missing 'kind'; expected one of {expected}"
-        what = "trial kind" if "trials" in loc else "kind"
+            return f"{key}: missing '{field}'; expected one of {expected}"
+        what = "trial kind" if "trials" in loc else field
         choices = TRIAL_KINDS if what == "trial kind" else [t.strip(" '") for t in expected.split(",")]
         return (
-            f"{key}.kind: unknown {what} {tag!r}; expected one of {expected}."
+            f"{key}.{field}: unknown {what} {tag!r}; expected one of {expected}."
             f"{did_you_mean(str(tag), choices)}"
         )
-    # drop the union-member tag pydantic inserts in the location (e.g. 'track-force-levels')
-    shown = format_key_path(tuple(p for p in loc if not (isinstance(p, str) and _is_tag(p))))
     msg = err["msg"]
     if msg.startswith("Value error, "):
         msg = msg[len("Value error, "):]
@@ -153,17 +163,6 @@ def _message(model: type[BaseModel], err: dict[str, Any]) -> str:
         msg = msg.replace(f"Input should be {word}", f"expected a value {word}")
     msg = msg.replace("Input should be ", "expected ")
     return f"{shown}: {msg}; got {_describe(err.get('input'))}"
-
-
-def _is_tag(part: str) -> bool:
-    return part in TRIAL_KINDS or part in _ALL_TAGS
-
-
-_ALL_TAGS = {
-    "emg", "hand", "vibrotactile", "display", "notch", "highpass", "lowpass", "bandpass", "rms",
-    "mav", "synergy-nmf", "synergy-velocity", "vibrotactile-error", "imu", "supervised-nmf",
-    "nmf-lr", "imu-posture", "glove", "emg-force", "assist-as-needed",
-}
 
 
 def validate_model(model: type[M], data: dict[str, Any], path: str | Path) -> M:
@@ -215,6 +214,8 @@ def _cross_check(p: Protocol, path: str | Path) -> None:
         need_role("estimator.input", p.estimator.input, "emg")
     if p.assist is not None:
         need_role("assist.output", p.assist.output, "glove")
+    _check_gesture(p, path)
+    _check_esf(p, path)
     ids = [b.id for b in p.blocks]
     for i, b in enumerate(p.blocks):
         if ids.count(b.id) > 1:
@@ -270,6 +271,26 @@ def _cross_check(p: Protocol, path: str | Path) -> None:
             if isinstance(t, ScreenGuidedCalibrationTrial) and not p.decoders:
                 raise ProtocolError(f"{key}: a screen-guided-calibration trial needs decoders "
                                     "under [decoders] to fit", path)
+            if t.kind in ("motion-pattern-calibration", "motion-pattern-svm"):
+                for need in ("emg", "display"):
+                    if not any(r.kind == need for r in roles.values()):
+                        raise ProtocolError(f"{key}: a {t.kind} trial needs a '{need}' role "
+                                            "under [roles]", path)
+                if t.kind == "motion-pattern-calibration" and t.group is None \
+                        and "group" not in b.factors:
+                    raise ProtocolError(f"{key}.group: a motion-pattern-calibration trial needs "
+                                        "a group, either as its 'group' key or as a block "
+                                        "factor 'group'", path)
+                if t.kind == "motion-pattern-svm" and "group" not in b.factors:
+                    recorded = {u.group for u in b.trials
+                                if u.kind == "motion-pattern-calibration"}
+                    missing = [g for g in [*t.train_groups, t.proof_group] if g not in recorded]
+                    if missing:
+                        raise ProtocolError(
+                            f"{key}: group(s) {missing} of train_groups {t.train_groups} / "
+                            f"proof_group {t.proof_group} are not recorded by a "
+                            f"motion-pattern-calibration trial of block '{b.id}' (it records "
+                            f"{sorted(g for g in recorded if g is not None)})", path)
             if isinstance(t, TrackForceLevelsTrial):
                 _check_named(key, t.kind, "object", t.object, b.factors, p.objects, path)
                 for part in ("decoder", "controller", "feedback"):
@@ -296,6 +317,102 @@ def _check_named(key: str, kind: str, field: str, value: str | None, factors: di
         raise ProtocolError(
             f"{key}.{field}: unknown {field} {value!r}; declared: "
             f"{', '.join(declared) or 'none'}.{did_you_mean(value, declared)}", path)
+
+
+from .schema import GestureCalibrationTrial, GestureTrial  # noqa: E402
+
+
+def _check_gesture(p: Protocol, path: str | Path) -> None:
+    """The [gesture] section names a smart-glove input and a gripper output; gesture trials
+    need it and name a declared gesture (by key or block factor)."""
+    g = p.gesture
+    if g is not None:
+        for key, role, kind in (("gesture.input", g.input, "smart-glove"),
+                                ("gesture.output", g.output, "gripper")):
+            if role is None:
+                continue
+            if role not in p.roles:
+                raise ProtocolError(
+                    f"{key}: role '{role}' is not declared under [roles]; declared roles: "
+                    f"{', '.join(p.roles)}.{did_you_mean(role, p.roles)}", path)
+            if p.roles[role].kind != kind:
+                raise ProtocolError(f"{key}: role '{role}' is a '{p.roles[role].kind}' role; "
+                                    f"expected a '{kind}' role", path)
+    for i, b in enumerate(p.blocks):
+        for j, t in enumerate(b.trials):
+            key = f"blocks[{i}].trials[{j}]"
+            if not isinstance(t, (GestureCalibrationTrial, GestureTrial)):
+                continue
+            if g is None:
+                raise ProtocolError(f"{key}: a {t.kind} trial needs a [gesture] section", path)
+            if isinstance(t, GestureTrial):
+                _check_named(key, t.kind, "gesture", t.gesture, b.factors,
+                             dict.fromkeys(g.gestures), path)
+                for k, level in enumerate(b.factors.get("gesture", [])):
+                    if str(level) not in g.gestures:
+                        raise ProtocolError(
+                            f"blocks[{i}].factors.gesture[{k}]: unknown gesture {level!r}; "
+                            f"gestures declared under [gesture]: {', '.join(g.gestures)}."
+                            f"{did_you_mean(str(level), g.gestures)}", path)
+                if t.handover and g.output is None:
+                    raise ProtocolError(f"{key}.handover: a hand-over needs a gripper "
+                                        "(gesture.output)", path)
+
+
+from .schema import ESF_CONDITIONS, EsfGraspTrial  # noqa: E402
+
+_ESF_OBJECT_KEYS = ("grasp_type", "target_grade", "weight_g", "friction")
+
+
+def _check_esf(p: Protocol, path: str | Path) -> None:
+    """The [esf] section names roles of the right kinds; an esf-grasp trial needs it, an
+    object (key or block factor) with a grasp type, target grade, weight and friction, and a
+    condition NESF, WESF or WVM (key or block factor)."""
+    e = p.esf
+    if e is not None:
+        for key, role, kind in (("esf.hand", e.hand, "prosthetic-hand"),
+                                ("esf.stimulator", e.stimulator, "stimulator"),
+                                ("esf.vibration", e.vibration, "vibration-motors"),
+                                ("esf.emg", e.emg, "emg"), ("esf.display", e.display, "display")):
+            if role is None:
+                continue
+            if role not in p.roles:
+                raise ProtocolError(
+                    f"{key}: role '{role}' is not declared under [roles]; declared roles: "
+                    f"{', '.join(p.roles)}.{did_you_mean(role, p.roles)}", path)
+            if p.roles[role].kind != kind:
+                raise ProtocolError(f"{key}: role '{role}' is a '{p.roles[role].kind}' role; "
+                                    f"expected a '{kind}' role", path)
+        n = p.roles[e.emg].channels
+        if e.flexor_channel >= n:
+            raise ProtocolError(f"esf.flexor_channel: channel {e.flexor_channel} does not "
+                                f"exist; role '{e.emg}' has {n} channels (0..{n - 1})", path)
+    for i, b in enumerate(p.blocks):
+        for j, t in enumerate(b.trials):
+            if not isinstance(t, EsfGraspTrial):
+                continue
+            key = f"blocks[{i}].trials[{j}]"
+            if e is None:
+                raise ProtocolError(f"{key}: an esf-grasp trial needs an [esf] section", path)
+            _check_named(key, t.kind, "object", t.object, b.factors, p.objects, path)
+            if t.condition is None and "condition" not in b.factors:
+                raise ProtocolError(f"{key}.condition: an esf-grasp trial needs a condition "
+                                    f"({', '.join(ESF_CONDITIONS)}), either as its 'condition' "
+                                    "key or as a block factor 'condition'", path)
+            for k, level in enumerate(b.factors.get("condition", [])):
+                if level not in ESF_CONDITIONS:
+                    raise ProtocolError(
+                        f"blocks[{i}].factors.condition[{k}]: unknown condition {level!r}; "
+                        f"expected one of {', '.join(ESF_CONDITIONS)}."
+                        f"{did_you_mean(str(level), ESF_CONDITIONS)}", path)
+            names = [t.object] if t.object is not None else [str(o) for o in b.factors["object"]]
+            for name in names:
+                obj = p.objects[name]
+                for attr in _ESF_OBJECT_KEYS:
+                    if getattr(obj, attr) is None:
+                        raise ProtocolError(
+                            f"objects.{name}.{attr}: required for the esf-grasp trial at {key} "
+                            f"(an esf-grasp object needs {', '.join(_ESF_OBJECT_KEYS)})", path)
 
 
 def parse_protocol(data: dict[str, Any], text: str, path: str | Path) -> LoadedProtocol:

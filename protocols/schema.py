@@ -13,6 +13,13 @@ from typing import Annotated, Literal, Union
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 __all__ = [
+    "MotionPatternCalibrationTrial",
+    "MotionPatternSvmTrial",
+    "SmartGloveRole",
+    "GripperRole",
+    "GestureRecognitionSpec",
+    "GestureCalibrationTrial",
+    "GestureTrial",
     "Frozen",
     "ProtocolInfo",
     "EmgRole",
@@ -50,6 +57,13 @@ __all__ = [
     "AnovaSpec",
     "AnalysisSpec",
     "Protocol",
+    "StimulatorRole",
+    "ProstheticHandRole",
+    "VibrationMotorsRole",
+    "StimulationGradeSpec",
+    "EsfSpec",
+    "EsfGraspTrial",
+    "ESF_CONDITIONS",
 ]
 
 PositiveFloat = Annotated[float, Field(gt=0)]
@@ -134,8 +148,95 @@ class DisplayRole(Frozen):
     shows: list[str] = Field(default_factory=list)
 
 
+class SmartGloveRole(Frozen):
+    """A smart glove (paper 003): flex sensors on the index and middle fingers through an
+    ADS1015 12-bit ADC, an FSR on the thumb, an Arduino printing one line per sample
+    (the line protocol of :mod:`devices.smart_glove`)."""
+
+    kind: Literal["smart-glove"]
+    flex_fingers: list[Literal["index", "middle"]] = Field(
+        default_factory=lambda: ["index", "middle"], min_length=2, max_length=2)
+    flex_adc: Literal["ADS1015"] = "ADS1015"
+    flex_adc_bits: Literal[12] = 12
+    flex_full_scale_v: PositiveFloat = 2.048
+    fsr_finger: Literal["thumb"] = "thumb"
+    fsr_adc_bits: Literal[10] = 10
+    rate_hz: PositiveFloat = 50.0
+
+    @model_validator(mode="after")
+    def _fingers(self) -> "SmartGloveRole":
+        if sorted(self.flex_fingers) != ["index", "middle"]:
+            raise ValueError(f"flex_fingers {self.flex_fingers} must be ['index', 'middle'] "
+                             "(one flex sensor on each)")
+        return self
+
+
+class GripperRole(Frozen):
+    """A robot gripper taking the commands open, close and release. Its safe state (hold,
+    the default, or open) and its rate limit are set by the session script's binding
+    (``safe``, ``limits.min_interval_s``), never by the protocol."""
+
+    kind: Literal["gripper"]
+
+
+class StimulatorRole(Frozen):
+    """An electro-cutaneous stimulator (paper 001): one electrode per finger group, a biphasic
+    square carrier. ``channels`` maps electrode labels to the motor whose base-joint torque each
+    codes, in the order thumb, index, other three. The current and voltage asked for are
+    clipped to the device's caps (8 mA, 20 V) at the device, whatever the protocol says."""
+
+    kind: Literal["stimulator"]
+    channels: dict[str, Literal["thumb", "index", "others"]] = Field(
+        default_factory=lambda: {"A": "thumb", "B": "index", "C": "others"})
+    carrier_hz: PositiveFloat = 1000.0
+    current_ma: PositiveFloat = 8.0
+    voltage_v: PositiveFloat = 20.0
+    latency_s: NonNegativeFloat = 0.05
+
+    @model_validator(mode="after")
+    def _order(self) -> "StimulatorRole":
+        if list(self.channels.values()) != ["thumb", "index", "others"]:
+            raise ValueError(f"channels {self.channels} must code thumb, index and others, "
+                             "in that order (one electrode each)")
+        return self
+
+
+class ProstheticHandRole(Frozen):
+    """A prosthetic hand with one motor per finger group, position sensors and base-joint
+    torque sensors (HIT/DLR Prosthetic Hand II). The per-motor force cap is the device's."""
+
+    kind: Literal["prosthetic-hand"]
+    motors: list[Literal["thumb", "index", "others"]] = Field(
+        default_factory=lambda: ["thumb", "index", "others"])
+
+    @model_validator(mode="after")
+    def _motors(self) -> "ProstheticHandRole":
+        if self.motors != ["thumb", "index", "others"]:
+            raise ValueError(f"motors {self.motors} must be ['thumb', 'index', 'others'] "
+                             "(the three motors of the hand, in that order)")
+        return self
+
+
+class VibrationMotorsRole(Frozen):
+    """Vibration motors, one per finger group (paper 001's vibrotactile condition), each
+    driven at the frequency of a stimulation grade."""
+
+    kind: Literal["vibration-motors"]
+    motors: dict[str, Literal["thumb", "index", "others"]] = Field(
+        default_factory=lambda: {"A": "thumb", "B": "index", "C": "others"})
+
+    @model_validator(mode="after")
+    def _order(self) -> "VibrationMotorsRole":
+        if list(self.motors.values()) != ["thumb", "index", "others"]:
+            raise ValueError(f"motors {self.motors} must code thumb, index and others, in "
+                             "that order (one motor each)")
+        return self
+
+
 RoleSpec = Annotated[
-    Union[EmgRole, HandRole, VibrotactileRole, ImuRole, GloveRole, DisplayRole],
+    Union[EmgRole, HandRole, VibrotactileRole, ImuRole, GloveRole, DisplayRole,
+          SmartGloveRole, GripperRole, StimulatorRole, ProstheticHandRole,
+          VibrationMotorsRole],
     Field(discriminator="kind")
 ]
 
@@ -310,6 +411,45 @@ class VibrotactileErrorFeedbackSpec(Frozen):
         return self
 
 
+GestureName = Annotated[str, Field(pattern=r"^[a-z][a-z0-9_\-]*$", max_length=32)]
+
+
+class GestureRecognitionSpec(Frozen):
+    """ELM gesture recognition on a smart glove and the gripper it drives (paper 003).
+
+    ``gestures`` lists the gesture names by label (0, 1, 2...). The ELM (input weights and
+    biases uniform in [-1, 1], sigmoid, beta = pinv(H) T, class = argmax) gets one sample's
+    ADC codes ``index, middle, fsr`` as features, standardised first when ``scaling`` is
+    ``"standard"``. ``commands`` maps a recognised gesture to a gripper command (``"none"``:
+    no command); in a hand-over trial a recognised ``handover_release_on`` gesture sends
+    ``release`` instead.
+    """
+
+    kind: Literal["elm-gestures"]
+    input: str = "glove"
+    output: str | None = "gripper"
+    gestures: list[GestureName] = Field(default_factory=lambda: ["relaxed", "fist", "pinch"],
+                                        min_length=2)
+    n_hidden: PositiveInt = 20
+    alpha: NonNegativeFloat = 0.0
+    scaling: Literal["standard", "none"] = "standard"
+    random_state: Annotated[int, Field(ge=0, lt=2**32)] | None = None
+    decision: Literal["majority"] = "majority"
+    commands: dict[GestureName, Literal["open", "close", "release", "none"]] = Field(
+        default_factory=lambda: {"relaxed": "open", "fist": "none", "pinch": "close"})
+    handover_release_on: GestureName = "pinch"
+
+    @model_validator(mode="after")
+    def _check(self) -> "GestureRecognitionSpec":
+        if len(set(self.gestures)) != len(self.gestures):
+            raise ValueError(f"gestures {self.gestures} repeats a name")
+        for name in list(self.commands) + [self.handover_release_on]:
+            if name not in self.gestures:
+                raise ValueError(f"gesture {name!r} (in commands or handover_release_on) is not "
+                                 f"one of gestures {self.gestures}")
+        return self
+
+
 # -- objects -------------------------------------------------------------------------------------
 
 
@@ -323,6 +463,10 @@ class ObjectSpec(Frozen):
     material: str | None = None
     description: str = ""
     size_text: str | None = None
+    diameter_mm: PositiveFloat | None = None
+    grasp_type: Literal["grasp", "hook", "pinch"] | None = None
+    target_grade: Annotated[int, Field(ge=1, le=6)] | None = None
+    friction: PositiveFloat | None = None
 
     @model_validator(mode="after")
     def _dimensions(self) -> "ObjectSpec":
@@ -337,6 +481,8 @@ class ObjectSpec(Frozen):
         """Width across which a tripod grasp closes (smallest side, or the diameter)."""
         if self.radius_mm is not None:
             return 2.0 * self.radius_mm
+        if self.diameter_mm is not None:
+            return self.diameter_mm
         if self.size_mm:
             return min(self.size_mm)
         raise ValueError("object has no dimensions")
@@ -468,15 +614,188 @@ class AssistGraspTrial(Frozen):
     grasp: Literal["palmar", "pincer"] | None = None
 
 
+class GestureCalibrationTrial(Frozen):
+    """Training recording (paper 003, III): each gesture prompted ``repetitions`` times, the
+    samples of each hold recorded with the gesture's label, a stratified ``test_fraction`` held
+    out, the ELM fitted on the rest and saved with the session; train and test accuracy are
+    reported."""
+
+    kind: Literal["gesture-calibration"]
+    instruction: str = "Make each gesture shown on the screen and hold it until it changes."
+    repetitions: PositiveInt = 5
+    settle_s: NonNegativeFloat = 1.5
+    record_s: PositiveFloat = 3.0
+    rest_s: NonNegativeFloat = 2.0
+    test_fraction: Annotated[float, Field(ge=0, lt=1)] = 0.3
+
+
+class GestureTrial(Frozen):
+    """One prompted gesture: after ``settle_s`` the ELM classifies every sample of the
+    ``hold_s`` window; the gesture with most votes is the trial's prediction (ties: the larger
+    summed ELM score) and drives the gripper. ``handover``: the gripper holds an object for the
+    subject to take, and recognising the protocol's ``handover_release_on`` gesture releases
+    it."""
+
+    kind: Literal["gesture"]
+    gesture: GestureName | None = None
+    settle_s: NonNegativeFloat = 1.5
+    hold_s: PositiveFloat = 2.0
+    rest_s: NonNegativeFloat = 1.0
+    handover: bool = False
+
+
+_USED_PATTERNS = [1, 2, 7, 9, 10, 15, 19, 24, 26, 27]
+
+
+class MotionPatternCalibrationTrial(Frozen):
+    """Record one group (repetition) of prompted hand motion patterns (paper 001, 4.1).
+
+    For each pattern of ``patterns`` in order, the display shows the pattern (its number and
+    the state of thumb, index and the other three fingers) for ``prepare_s``, then gives the
+    go cue and ``record_s`` of EMG are recorded: relax, contract, hold (more than half of the
+    recording), relax. ``group`` is the repetition number within the recording session (the
+    paper's "group of Raw Data"); when it is not given, the block factor ``group`` supplies it.
+    The recordings are saved with the session for the ``motion-pattern-svm`` step.
+    """
+
+    kind: Literal["motion-pattern-calibration"]
+    group: PositiveInt | None = None
+    patterns: list[Annotated[int, Field(ge=1, le=27)]] = Field(
+        default_factory=lambda: list(_USED_PATTERNS), min_length=1)
+    record_s: PositiveFloat = 5.0
+    prepare_s: NonNegativeFloat = 2.0
+    instruction: str = ("Relax; at the go signal perform the pattern shown, hold it, then "
+                        "relax again.")
+
+    @model_validator(mode="after")
+    def _unique(self) -> "MotionPatternCalibrationTrial":
+        if len(set(self.patterns)) != len(self.patterns):
+            raise ValueError(f"patterns {self.patterns} repeats a pattern")
+        return self
+
+
+class MotionPatternSvmTrial(Frozen):
+    """Fit the pattern SVMs on this recording session's groups and prove them (paper 001, 4.1).
+
+    Clustering I (Threshold data, no relaxation) and II (Steady data, relaxation from the Raw
+    data) of ``train_groups`` train one RBF SVM each (one-vs-one), C = 2^c and gamma = 2^g
+    (V^-2) chosen by leave-one-group-out grid search over ``c_exponents`` x
+    ``gamma_exponents``; the proof uses the Threshold data (III) and the Transient data (IV) of
+    ``proof_group``, which no training step sees.
+    """
+
+    kind: Literal["motion-pattern-svm"]
+    train_groups: list[PositiveInt] = Field(default_factory=lambda: [1, 2, 3, 4], min_length=2)
+    proof_group: PositiveInt = 5
+    threshold_v: PositiveFloat = 0.5
+    transient_samples: Annotated[int, Field(ge=0)] = 25
+    c_exponents: list[int] = Field(default_factory=lambda: list(range(2, 9)), min_length=1)
+    gamma_exponents: list[int] = Field(default_factory=lambda: list(range(-4, 3)), min_length=1)
+    search_max_samples: Annotated[int, Field(ge=20)] = 240
+    fit_max_samples: Annotated[int, Field(ge=20)] | None = 4000
+
+    @model_validator(mode="after")
+    def _groups(self) -> "MotionPatternSvmTrial":
+        if len(set(self.train_groups)) != len(self.train_groups):
+            raise ValueError(f"train_groups {self.train_groups} repeats a group")
+        if self.proof_group in self.train_groups:
+            raise ValueError(f"proof_group {self.proof_group} is also a training group "
+                             f"{self.train_groups}; the proof must use data never trained on")
+        return self
+
+
+ESF_CONDITIONS = ("NESF", "WESF", "WVM")
+
+
+class StimulationGradeSpec(Frozen):
+    """One row of the grade table: stimulation frequency and duty cycle, and the band
+    ``[force_low, force_high)`` of base-joint force it codes (``force_high`` omitted: open)."""
+
+    grade: Annotated[int, Field(ge=1, le=6)]
+    frequency_hz: Annotated[float, Field(gt=0, le=120)]
+    duty: Annotated[float, Field(gt=0, le=0.3)]
+    force_low: NonNegativeFloat
+    force_high: PositiveFloat | None = None
+
+
+class EsfSpec(Frozen):
+    """The ESF grasp study's wiring and grade table (paper 001, Table 1).
+
+    The subject closes the hand by contracting the flexor: while the envelope on
+    ``flexor_channel`` of role ``emg`` exceeds ``flexor_threshold_v`` the closure force rises.
+    Each motor's base-joint torque is coded by the grade whose band holds it (stimulation off
+    below ``contact_torque_nm``: nothing touched).
+    """
+
+    hand: str = "hand"
+    stimulator: str = "stimulator"
+    vibration: str = "vibration"
+    emg: str = "emg"
+    display: str | None = "screen"
+    flexor_channel: Annotated[int, Field(ge=0)] = 0
+    flexor_threshold_v: PositiveFloat = 0.5
+    contact_torque_nm: PositiveFloat = 0.01
+    grades: list[StimulationGradeSpec] = Field(min_length=6, max_length=6)
+
+    @model_validator(mode="after")
+    def _table(self) -> "EsfSpec":
+        for i, g in enumerate(self.grades):
+            if g.grade != i + 1:
+                raise ValueError(f"grades[{i}].grade is {g.grade}; grades must be listed 1 to 6 "
+                                 "in order")
+            last = i == len(self.grades) - 1
+            if last and g.force_high is not None:
+                raise ValueError(f"grades[{i}].force_high: the top grade's band is open (> "
+                                 f"{g.force_low}); omit force_high")
+            if not last and (g.force_high is None or g.force_high <= g.force_low):
+                raise ValueError(f"grades[{i}].force_high must be above force_low "
+                                 f"({g.force_low}); got {g.force_high}")
+            if i and g.force_low != self.grades[i - 1].force_high:
+                raise ValueError(f"grades[{i}].force_low is {g.force_low} but grade {i} ends at "
+                                 f"{self.grades[i - 1].force_high}; bands must be contiguous")
+        return self
+
+
+class EsfGraspTrial(Frozen):
+    """One grasp of one object under one condition (paper 001, section 4.2): preshape by the
+    object's grasp type, close by flexor contraction, lift, hold, release. Success: lifted with
+    no slip. ``slot_s`` paces the study: the grasp and the rest after it fill the slot
+    (paper: 10 grasps an hour, a 360 s slot)."""
+
+    kind: Literal["esf-grasp"]
+    object: str | None = None
+    condition: Literal["NESF", "WESF", "WVM"] | None = None
+    slot_s: PositiveFloat = 360.0
+    preshape_s: PositiveFloat = 1.0
+    close_timeout_s: PositiveFloat = 8.0
+    close_rate_per_s: PositiveFloat = 0.25
+    max_closure: PositiveFloat = 1.2
+    stop_after_s: PositiveFloat = 0.3
+    lift_hold_s: PositiveFloat = 2.0
+    release_s: PositiveFloat = 1.0
+    slip_position_rad: PositiveFloat = 0.15
+
+    @model_validator(mode="after")
+    def _slot(self) -> "EsfGraspTrial":
+        need = self.preshape_s + self.close_timeout_s + self.lift_hold_s + self.release_s + 1.0
+        if self.slot_s < need:
+            raise ValueError(f"slot_s ({self.slot_s:g}) is shorter than the longest grasp "
+                             f"({need:g} s: preshape_s + close_timeout_s + lift_hold_s + "
+                             "release_s + 1 s to take the object)")
+        return self
+
+
 TrialSpec = Annotated[
-    Union[InstructTrial, RestTrial, SynergyCalibrationTrial, TrackForceLevelsTrial,
+    Union[GestureCalibrationTrial, GestureTrial, InstructTrial, RestTrial, SynergyCalibrationTrial, TrackForceLevelsTrial,
           ScreenGuidedCalibrationTrial, ReachTargetTrial, HoldPostureTrial,
-          EstimatorCalibrationTrial, GraspEstimateTrial, ReferenceForceTrial, AssistGraspTrial],
+          EstimatorCalibrationTrial, GraspEstimateTrial, ReferenceForceTrial, AssistGraspTrial,
+          MotionPatternCalibrationTrial, MotionPatternSvmTrial, EsfGraspTrial],
     Field(discriminator="kind"),
 ]
-TRIAL_KINDS = ("instruct", "rest", "synergy-calibration", "track-force-levels",
+TRIAL_KINDS = ("gesture-calibration", "gesture", "instruct", "rest", "synergy-calibration", "track-force-levels",
                "screen-guided-calibration", "reach-target", "hold-posture",
-               "estimator-calibration", "grasp-estimate", "reference-force", "aan-grasp")
+               "estimator-calibration", "grasp-estimate", "reference-force", "aan-grasp",
+               "motion-pattern-calibration", "motion-pattern-svm", "esf-grasp")
 
 
 class Block(Frozen):
@@ -525,6 +844,8 @@ class Protocol(Frozen):
     estimator: ForceEstimatorSpec | None = None
     assist: AssistControllerSpec | None = None
     feedback: VibrotactileErrorFeedbackSpec | None = None
+    gesture: GestureRecognitionSpec | None = None
+    esf: EsfSpec | None = None
     objects: dict[str, ObjectSpec] = Field(default_factory=dict)
     blocks: list[Block] = Field(min_length=1)
     analysis: AnalysisSpec = Field(default_factory=AnalysisSpec)

@@ -72,6 +72,11 @@ def build_parser() -> argparse.ArgumentParser:
     sc = dvsub.add_parser("scan", help="Myo armbands in Bluetooth range and serial ports")
     sc.add_argument("--timeout", type=float, default=5.0, help="BLE scan time (s)")
     sc.add_argument("--json", action="store_true")
+    ck = dvsub.add_parser("check", help="open every device a session script binds, stream a "
+                          "few seconds, report rates, gaps, battery and actuator answers")
+    ck.add_argument("session", type=Path)
+    ck.add_argument("--seconds", type=float, default=3.0, help="streaming time per input (s)")
+    ck.add_argument("--json", action="store_true")
 
     b = sub.add_parser("bench", help="time the real-time path of a session on simulated input")
     b.add_argument("session", type=Path)
@@ -194,6 +199,8 @@ def _cmd_datasets(args: argparse.Namespace) -> int:
 
 
 def _cmd_devices(args: argparse.Namespace) -> int:
+    if args.devices_command == "check":
+        return _cmd_devices_check(args)
     from sessions.device_scan import scan_devices
 
     res = scan_devices(args.timeout)
@@ -212,6 +219,34 @@ def _cmd_devices(args: argparse.Namespace) -> int:
     for p in res["serial_ports"]:
         print(f"serial port {p['port']}: {p['description']} [{p['hwid']}]")
     return 0
+
+
+def _cmd_devices_check(args: argparse.Namespace) -> int:
+    from sessions.device_check import check_session_devices
+
+    if not args.seconds > 0:
+        raise SystemExit(f"handlab: error: --seconds: expected a positive number; got "
+                         f"{args.seconds}")
+    res = check_session_devices(args.session, args.seconds)
+    if args.json:
+        print(json.dumps(res, indent=2))
+        return 0 if res["ok"] else 1
+    for role, e in res["devices"].items():
+        head = f"{role} ({e['kind']}, driver {e['driver']}): "
+        if e.get("simulated"):
+            print(head + "simulated, nothing to check")
+        elif not e["ok"]:
+            print(head + "PROBLEM: " + e["problem"])
+        elif "samples" in e:
+            line = (f"ok, {e['rate_hz']:.1f} Hz measured (nominal {e['nominal_hz']:g} Hz), "
+                    f"{e['samples']} samples, {e['gaps']} gaps")
+            if "battery_percent" in e:
+                line += f", battery {e['battery_percent']} %"
+            print(head + line)
+        else:
+            print(head + "ok, " + str(e.get("answered", "answered")))
+    print("all devices ok" if res["ok"] else "some devices have problems (see above)")
+    return 0 if res["ok"] else 1
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:

@@ -3,19 +3,34 @@
 from __future__ import annotations
 
 import logging
+import time
 from typing import Any
 
-from devices.base import Device, GloveActuator, HandActuator, VibrotactileActuator
+from devices.base import Device, InputDevice
 from devices.safety import GloveLimits, HandLimits, VibrationLimits
 from devices.sim.armband import ArmbandWorld, armband_cohort
 from devices.sim.drivers import (SimDisplay, SimEmg, SimGlove, SimHand, SimImu, SimVibration,
                                  WorldHolder)
 from devices.sim.glove import GloveWorld, glove_cohort
 from devices.sim.hand import GraspObject
+from devices.sim.patterns import PatternWorld, pattern_cohort
 from devices.sim.subject import default_cohort
 from devices.sim.world import SimWorld
+from devices.safety import GripperLimits
+from devices.sim.smart_glove import (SimGripper, SimSmartGlove, SmartGloveWorld,
+                                     smart_glove_cohort)
+from protocols.schema import GripperRole, SmartGloveRole
+from protocols.context import TrialFailed
 from protocols.schema import (DisplayRole, EmgRole, GloveRole, HandRole, ImuRole, Protocol,
                               VibrotactileRole)
+from sessions.drivers import DriverFactory
+from sessions.estop import EmergencyStop
+from sessions.schema import role_limits
+
+from devices.safety import ProstheticHandLimits, StimulationLimits, VibrationMotorLimits
+from devices.sim.drivers import SimProstheticHand, SimStimulator, SimVibrationMotors
+from devices.sim.esf import EsfObject, EsfWorld, esf_cohort
+from protocols.schema import ProstheticHandRole, StimulatorRole, VibrationMotorsRole
 
 __all__ = ["SessionRig"]
 
@@ -31,13 +46,44 @@ class SessionRig:
     role (the armband studies), a :class:`SimWorld` (hand, objects, force) otherwise.
     """
 
-    def __init__(self, protocol: Protocol, bindings: dict[str, Any], seed: int) -> None:
+    def __init__(self, protocol: Protocol, bindings: dict[str, Any], seed: int, *,
+                 safety: Any = None, real_subjects: bool = False) -> None:
         self.protocol = protocol
         self.seed = seed
         self.holder = WorldHolder()
+        self.bindings = dict(bindings)
+        self.real_subjects = real_subjects
+        self._clock: Any = None
+        self.max_lateness_s = safety.max_lateness_s if safety is not None else 0.1
+        self._silence_default = safety.input_silence_s if safety is not None else None
+        self._factory = DriverFactory(self.now)
+        self.estop = EmergencyStop(self.safe_state)
         self.devices: dict[str, Device] = {}
+        self.limits: dict[str, Any] = {}
         for role, spec in protocol.roles.items():
-            self.devices[role] = self._build(role, spec, bindings[role].driver)
+            binding = self.bindings[role]
+            self.limits[role] = role_limits(spec.kind, dict(binding.limits))
+            if binding.driver == "simulated":
+                self.devices[role] = self._build(role, spec, binding.driver)
+            else:
+                self.devices[role] = self._factory.build(role, spec, binding, self.limits[role])
+            if binding.safe is not None and hasattr(self.devices[role], "safe_mode"):
+                self.devices[role].safe_mode = binding.safe
+        #: real devices that stream data (inputs, and actuators with sensors such as a glove's
+        #: FSRs or a hand's torques), which the watchdog listens to: role -> (device, allowed
+        #: silence in s); default five nominal sample periods, at least 0.25 s
+        self.watched: dict[str, tuple[Any, float]] = {}
+        for role, d in self.devices.items():
+            if self.bindings[role].driver == "simulated" or not callable(
+                    getattr(d, "silent_for", None)):
+                continue
+            if not isinstance(d, InputDevice) and getattr(d, "stream_channels", None) is None:
+                continue                                     # an actuator with no stream
+            limit = self.bindings[role].silence_s or self._silence_default
+            if limit is None:
+                rate = getattr(d, "rate_hz", None) or getattr(d, "nominal_rate_hz", 50.0)
+                limit = max(0.25, 5.0 / float(rate))
+            self.watched[role] = (d, float(limit))
         emg = [s for s in protocol.roles.values() if isinstance(s, EmgRole)]
         self._emg_rate = emg[0].rate_hz if emg else protocol.protocol.control_rate_hz * 10
         imu = [s for s in protocol.roles.values() if isinstance(s, ImuRole)]
@@ -45,32 +91,117 @@ class SessionRig:
         self.armband = bool(imu)
         gloves = [s for s in protocol.roles.values() if isinstance(s, GloveRole)]
         self.glove = gloves[0] if gloves else None
+        self.smart_glove = next((s for s in protocol.roles.values()
+                                 if isinstance(s, SmartGloveRole)), None)
+        #: the motion-pattern study (paper 001): its trial kinds identify it
+        self.motion_patterns = any(t.kind == "motion-pattern-calibration"
+                                   for b in protocol.blocks for t in b.trials)
+        #: the ESF grasp study (paper 001): a protocol with an electrotactile stimulator role
+        self.stimulator = next((s for s in protocol.roles.values()
+                                if isinstance(s, StimulatorRole)), None)
 
     def cohort(self, subjects: list[str], seed: int) -> list[Any]:
         """Simulated people for this rig's kind of world."""
+        if getattr(self, "stimulator", None) is not None:
+            return esf_cohort(subjects, seed)
+        if self.smart_glove is not None:
+            return smart_glove_cohort(subjects, seed)
+        if self.motion_patterns:
+            return pattern_cohort(subjects, seed)
         if self.glove is not None:
             return glove_cohort(subjects, seed)
         return armband_cohort(subjects, seed) if self.armband else default_cohort(subjects, seed)
 
+    @property
+    def clock(self) -> Any:
+        """The session clock; the runner sets it before the devices open. Real drivers stamp
+        their samples with it and every device's command rate limit counts on it."""
+        return self._clock
+
+    @clock.setter
+    def clock(self, clock: Any) -> None:
+        self._clock = clock
+        for d in getattr(self, "devices", {}).values():
+            d.command_clock = None if clock is None else clock.now
+
+    def now(self) -> float:
+        """Session time (s) on the session clock (real drivers' timestamps)."""
+        if self.clock is None:
+            raise RuntimeError("the session clock is not set: the runner sets rig.clock before "
+                               "opening the devices")
+        return self.clock.now()
+
+    def _limits(self, role: str, default: Any) -> Any:
+        """The session script's limits for ``role``, or the driver's default."""
+        return self.limits.get(role) or default
+
+    def check_inputs(self) -> None:
+        """The input watchdog: if a real input device has delivered nothing for longer than its
+        allowed silence, every actuator goes to its safe state and the trial fails."""
+        for role, (device, limit) in self.watched.items():
+            quiet = device.silent_for()
+            if quiet is not None and quiet > limit:
+                self.safe_state()
+                raise TrialFailed(f"watchdog: input '{role}' ({device.driver}) delivered no data "
+                                  f"for {quiet:.2f} s (limit {limit:.2f} s); actuators made safe")
+
+    def wait_for_inputs(self, timeout_s: float = 30.0, poll_s: float = 0.02) -> list[str]:
+        """Before a trial: wait (wall time) until every watched input delivers data again, e.g.
+        while a dropped armband reconnects. Returns the roles still silent after
+        ``timeout_s`` (empty when all are streaming)."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            silent = [role for role, (d, limit) in self.watched.items()
+                      if (q := d.silent_for()) is not None and q > limit]
+            if not silent or time.monotonic() >= deadline:
+                return silent
+            time.sleep(poll_s)
+
     def _build(self, role: str, spec: Any, driver: str) -> Device:
-        if driver != "simulated":  # pragma: no cover - the schema admits only 'simulated' so far
-            raise ValueError(f"devices.{role}: driver {driver!r} is not available")
         h = self.holder
         if isinstance(spec, EmgRole):
             labels = spec.channel_labels or [f"ch{i}" for i in range(spec.channels)]
             return SimEmg(role, h, labels, spec.rate_hz, spec.units)
         if isinstance(spec, HandRole):
-            return SimHand(role, h, len(spec.fingers) * spec.joints_per_finger, HandLimits(),
-                           spec.force_rate_hz)
+            return SimHand(role, h, len(spec.fingers) * spec.joints_per_finger,
+                           self._limits(role, HandLimits()), spec.force_rate_hz)
         if isinstance(spec, VibrotactileRole):
-            return SimVibration(role, h, VibrationLimits(max_on_s=spec.period_s))
+            # the protocol's cue period may only make the on-time cap stricter
+            cap = self._limits(role, VibrationLimits())
+            return SimVibration(role, h, VibrationLimits(min(cap.max_on_s, spec.period_s)))
         if isinstance(spec, GloveRole):
-            return SimGlove(role, h, list(spec.fingers), GloveLimits())
+            return SimGlove(role, h, list(spec.fingers), self._limits(role, GloveLimits()))
         if isinstance(spec, ImuRole):
             return SimImu(role, h, list(spec.channels), spec.rate_hz)
         if isinstance(spec, DisplayRole):
             return SimDisplay(role, h)
+        if isinstance(spec, SmartGloveRole):
+            return SimSmartGlove(role, h, spec.rate_hz)
+        if isinstance(spec, GripperRole):
+            safe = getattr(self.bindings.get(role), "safe", None) or "hold"
+            return SimGripper(role, h, self._limits(role, GripperLimits()), safe)
+        if isinstance(spec, (StimulatorRole, ProstheticHandRole, VibrationMotorsRole)):
+            return self._build_esf(role, spec)
         raise ValueError(f"devices.{role}: no simulated driver for role kind {spec.kind!r}")
+
+    def _build_esf(self, role: str, spec: Any) -> Device:
+        """Simulated stimulator, prosthetic hand and vibration motors of the ESF study."""
+        from models.esf import grade_table
+
+        h = self.holder
+        esf = self.protocol.esf
+        grades = None if esf is None else grade_table(
+            [(g.frequency_hz, g.duty, g.force_low,
+              float("inf") if g.force_high is None else g.force_high) for g in esf.grades])
+        if isinstance(spec, StimulatorRole):
+            return SimStimulator(role, h, list(spec.channels),
+                                 self._limits(role, StimulationLimits()), grades=grades,
+                                 current_ma=spec.current_ma, voltage_v=spec.voltage_v)
+        if isinstance(spec, ProstheticHandRole):
+            return SimProstheticHand(role, h, list(spec.motors),
+                                     self._limits(role, ProstheticHandLimits()))
+        return SimVibrationMotors(role, h, list(spec.motors),
+                                  self._limits(role, VibrationMotorLimits()))
 
     def open(self) -> None:
         for d in self.devices.values():
@@ -86,7 +217,33 @@ class SessionRig:
     def start_attempt(self, profile: Any, subject_index: int, plan_index: int,
                       origin_s: float) -> None:
         if profile is None:
-            self.holder.world = None
+            if not (self.real_subjects and any(b.driver == "simulated"
+                                               for b in self.bindings.values())):
+                self.holder.world = None
+                return
+            # a real subject with simulated devices (e.g. a real armband driving a simulated
+            # hand): the world runs for its physics; its simulated person is never read
+            profile = self.cohort(["sim-00"], self.seed)[0]
+        if self.stimulator is not None:
+            esf = self.protocol.esf
+            emg_role = self.protocol.roles[esf.emg] if esf is not None else None
+            self.holder.world = EsfWorld(
+                profile, [self.seed, subject_index, plan_index],
+                step_rate_hz=self.protocol.protocol.control_rate_hz, emg_rate_hz=self._emg_rate,
+                emg_channels=emg_role.channels if emg_role is not None else 6,
+                flexor_channel=esf.flexor_channel if esf is not None else 0,
+                latency_s=self.stimulator.latency_s, origin_s=origin_s)
+            return
+        if self.smart_glove is not None:
+            self.holder.world = SmartGloveWorld(
+                profile, [self.seed, subject_index, plan_index],
+                rate_hz=self.smart_glove.rate_hz, origin_s=origin_s)
+            return
+        if self.motion_patterns:
+            self.holder.world = PatternWorld(
+                profile, [self.seed, subject_index, plan_index],
+                step_rate_hz=self.protocol.protocol.control_rate_hz, emg_rate_hz=self._emg_rate,
+                origin_s=origin_s)
             return
         if self.glove is not None:
             self.holder.world = GloveWorld(
@@ -112,10 +269,11 @@ class SessionRig:
             world.advance(t_s)
 
     def safe_state(self) -> None:
-        """Every actuator to its safe state; each is tried even if another fails."""
+        """Every actuator to its safe state; each is tried even if another fails (input devices
+        have nothing to make safe)."""
         errors = []
         for role, d in self.devices.items():
-            if isinstance(d, (HandActuator, VibrotactileActuator, GloveActuator)):
+            if not isinstance(d, InputDevice):
                 try:
                     d.safe_state()
                 except Exception as exc:  # keep going: the others must still be made safe
@@ -129,7 +287,11 @@ class SessionRig:
         if world is None:
             return
         if action == "hand-object":
-            if isinstance(world, GloveWorld):
+            if isinstance(world, EsfWorld):
+                world.hand_object(EsfObject(
+                    data["object"], data["grasp_type"], data["weight_g"], data["friction"],
+                    data["target_grade"], data.get("diameter_mm")))
+            elif isinstance(world, GloveWorld):
                 world.hand_object(data["width_mm"])
             else:
                 world.hand_object(GraspObject.from_shape(data["object"], data["shape"],
@@ -139,4 +301,6 @@ class SessionRig:
         elif action == "take-object":
             world.hand_object(None)
         elif action == "set-posture":
+            if self.real_subjects:
+                return   # a real subject holds the posture; a stand-in world has no one to move
             world.set_posture(data["gamma_rad"])

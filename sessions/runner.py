@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from devices.clock import Clock, SimulatedClock, WallClock
-from protocols.context import Recorder, TrialContext, TrialFailed
+from protocols.context import EmergencyStopped, Recorder, TrialContext, TrialFailed
 from protocols.kinds import kind_for
 from protocols.plan import PlanEntry, expand_plan
 
@@ -28,6 +28,8 @@ __all__ = ["RunError", "RunSummary", "run_session", "default_store_path", "softw
 
 logger = logging.getLogger(__name__)
 MAX_ATTEMPTS = 3
+#: Longest wait (wall time) for a silent real input device before the next trial starts.
+INPUT_WAIT_S = 30.0
 
 
 class RunError(RuntimeError):
@@ -150,7 +152,8 @@ def run_session(session_path: str | Path, *, store_path: str | Path | None = Non
             seed = sm.session.seed if seed is None else int(seed)
             plan = expand_plan(proto.model, subjects, seed)
             aborted = []
-        rig = SessionRig(proto.model, dict(sm.devices), seed)
+        rig = SessionRig(proto.model, dict(sm.devices), seed, safety=sm.safety,
+                         real_subjects=not sm.subjects.simulated)
         profiles: dict[str, Any] = {s: None for s in subjects}
         if sm.subjects.simulated:
             profiles = {p.subject: p for p in rig.cohort(subjects, seed)}
@@ -186,6 +189,7 @@ def _run_plan(store: Store, sid: int, loaded: LoadedSession, plan: list[PlanEntr
     done = store.completed_plan_indices(sid)
     # continue the session clock where the last completed trial ended
     clock = _make_clock(loaded, store.last_completed_end_s(sid))
+    rig.clock = clock
     if prompter_factory is not None:
         prompter = prompter_factory(rig)
     elif loaded.model.session.experimenter == "console":
@@ -198,6 +202,8 @@ def _run_plan(store: Store, sid: int, loaded: LoadedSession, plan: list[PlanEntr
     t_begin = clock.now()
     rig.open()
     current_subject = None
+    armed = rig.estop.armed()           # Ctrl-C: actuators safe at once, then ask
+    armed.__enter__()
     try:
         for entry in plan:
             if entry.index in done:
@@ -209,8 +215,23 @@ def _run_plan(store: Store, sid: int, loaded: LoadedSession, plan: list[PlanEntr
             attempts = 0
             while True:
                 attempts += 1
+                _wait_for_inputs(store, sid, rig, clock)
                 status, reason = _run_attempt(store, sid, loaded, entry, profiles, rig, clock,
                                               prompter, models, seed, tick_times)
+                if status == "stopped":
+                    answer = prompter.decide_after_stop(clock.now(), entry, reason)
+                    rig.estop.clear()
+                    store.add_event(sid, clock.now(), "decision",
+                                    f"after the emergency stop: {answer}",
+                                    {"plan_index": entry.index, "reason": reason})
+                    say(f"{entry.subject} {entry.block} #{entry.trial} {entry.kind}: {reason}; "
+                        f"{answer}")
+                    if answer == "retry":
+                        continue
+                    if answer == "skip":
+                        skipped += 1
+                        break
+                    raise KeyboardInterrupt
                 if status == "completed":
                     completed += 1
                     say(f"{entry.subject} {entry.block} #{entry.trial} {entry.kind} "
@@ -241,9 +262,26 @@ def _run_plan(store: Store, sid: int, loaded: LoadedSession, plan: list[PlanEntr
         store.set_session_status(sid, "interrupted")
         raise
     finally:
+        armed.__exit__(None, None, None)
         rig.close()
     return RunSummary(store.path, loaded.model.session.id, completed, failed, aborted_before,
                       skipped, len(plan), clock.now() - t_begin)
+
+
+def _wait_for_inputs(store: Store, sid: int, rig: SessionRig, clock: Clock) -> None:
+    """Hold the next trial while a real input device is silent (e.g. an armband
+    reconnecting); if it stays silent, the trial starts and its watchdog fails it."""
+    if not rig.watched:
+        return
+    silent = rig.wait_for_inputs(timeout_s=0.0)
+    if not silent:
+        return
+    store.add_event(sid, clock.now(), "device", f"waiting for {', '.join(silent)} to deliver "
+                    "data again before the next trial")
+    still = rig.wait_for_inputs(timeout_s=INPUT_WAIT_S)
+    store.add_event(sid, clock.now(), "device",
+                    f"{', '.join(still)} still silent after {INPUT_WAIT_S:g} s" if still
+                    else f"{', '.join(silent)} streaming again")
 
 
 def _cond(entry: PlanEntry) -> str:
@@ -273,13 +311,16 @@ def _run_attempt(store: Store, sid: int, loaded: LoadedSession, entry: PlanEntry
     except TrialFailed as exc:
         rig.safe_state()
         status, reason = "failed", exc.reason
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as exc:
         rig.safe_state()
-        recorder.event(clock.now(), "emergency-stop", "SIGINT: actuators made safe")
+        source = exc.source if isinstance(exc, EmergencyStopped) else "SIGINT"
+        recorder.event(clock.now(), "emergency-stop", f"{source}: actuators made safe")
         store.finish_attempt(sid, aid, TrialRecord(
             status="aborted", duration_s=clock.now() - started,
-            outcome={"reason": "emergency stop (SIGINT)"}, events=recorder.events,
+            outcome={"reason": f"emergency stop ({source})"}, events=recorder.events,
             streams=recorder.streams()))
+        if isinstance(exc, EmergencyStopped):
+            return "stopped", f"emergency stop ({source})"
         raise
     except Exception as exc:
         rig.safe_state()

@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
+import importlib
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal, Union
 
 from pydantic import Field, model_validator
 
@@ -13,8 +15,9 @@ from protocols.errors import ProtocolError, did_you_mean
 from protocols.loader import LoadedProtocol, load_protocol, read_toml, validate_model
 from protocols.schema import Frozen
 
-__all__ = ["SessionInfo", "SubjectsSpec", "DeviceBinding", "SessionScript", "LoadedSession",
-           "load_session", "SUBJECT_ID_PATTERN"]
+__all__ = ["SessionInfo", "SubjectsSpec", "DeviceBinding", "SimulatedBinding", "MyoBinding",
+           "SerialBinding", "SafetySpec", "ScheduleSpec", "SessionScript", "LoadedSession",
+           "load_session", "SUBJECT_ID_PATTERN", "DRIVER_ROLES", "ROLE_LIMITS", "role_limits"]
 
 SUBJECT_ID_PATTERN = r"^[A-Za-z]{0,8}[-_]?[0-9]{1,6}$"
 
@@ -45,14 +48,107 @@ class SubjectsSpec(Frozen):
         return self
 
 
-class DeviceBinding(Frozen):
+PositiveFloat = Annotated[float, Field(gt=0)]
+
+#: Real drivers, and the kinds of protocol role each can play.
+DRIVER_ROLES: dict[str, tuple[str, ...]] = {
+    "myo": ("emg", "imu", "vibrotactile"),
+    "soft-glove": ("glove",),
+    "smart-glove": ("smart-glove",),
+    "stimulator": ("stimulator",),
+    "vibro-motor": ("vibrotactile",),
+    "serial-hand": ("hand",),
+    "hitdlr-hand": ("prosthetic-hand",),
+}
+
+#: Role kinds whose simulated devices synthesise the subject's own signals.
+SIMULATED_INPUT_KINDS = ("emg", "imu", "smart-glove")
+
+#: Role kinds that have safety limits, and the limit keys a session script may set for them.
+ROLE_LIMITS: dict[str, str] = {
+    "glove": "devices.safety:GloveLimits",
+    "hand": "devices.safety:HandLimits",
+    "vibrotactile": "devices.safety:VibrationLimits",
+    "stimulator": "devices.safety:StimulationLimits",
+    "prosthetic-hand": "devices.safety:ProstheticHandLimits",
+    "gripper": "devices.safety:GripperLimits",
+    "vibration-motors": "devices.safety:VibrationMotorLimits",
+}
+
+
+class _Binding(Frozen):
+    """What every binding may say: the device's safety limits and its input watchdog.
+
+    ``limits`` are the keys of the role's limits class in :mod:`devices.safety` (e.g.
+    ``max_finger_force_n`` for a glove); they are checked against the role when the session is
+    loaded. A protocol can never change them. ``silence_s`` is how long an input device may
+    deliver nothing before the watchdog makes every actuator safe and fails the trial (default:
+    five sample periods, at least 0.25 s).
+    """
+
+    limits: dict[str, float | int] = Field(default_factory=dict)
+    silence_s: PositiveFloat | None = None
+    safe: Literal["open", "hold"] | None = None
+
+
+class SimulatedBinding(_Binding):
+    """A simulated device (dry runs, CI, rehearsal)."""
+
     driver: Literal["simulated"]
+
+
+class MyoBinding(_Binding):
+    """A Myo armband over Bluetooth LE (``devices.myo_ble``); EMG, IMU and vibration roles
+    bound to the same armband (same ``address``/``name``) share one connection."""
+
+    driver: Literal["myo"]
+    address: str | None = None
+    name: str | None = None
+    emg_mode: Literal["send_emg_raw", "send_emg"] = "send_emg_raw"
+    scan_timeout_s: PositiveFloat = 10.0
+    connect_timeout_s: PositiveFloat = 20.0
+
+
+class SerialBinding(_Binding):
+    """A device on a serial port (``devices.serial``): ``port`` is a device path
+    (``/dev/ttyUSB0``, ``COM3``) or a pyserial URL (``socket://host:port``, ``loop://``)."""
+
+    driver: Literal["soft-glove", "smart-glove", "stimulator", "vibro-motor", "serial-hand",
+                    "hitdlr-hand"]
+    port: Annotated[str, Field(min_length=1)]
+    baudrate: Annotated[int, Field(gt=0)] = 115200
+    timeout_s: PositiveFloat = 1.0
+
+
+DeviceBinding = Annotated[Union[SimulatedBinding, MyoBinding, SerialBinding],
+                          Field(discriminator="driver")]
+
+
+class SafetySpec(Frozen):
+    """Session-wide watchdog settings (the per-device limits live with each binding)."""
+
+    max_lateness_s: PositiveFloat = 0.1
+    input_silence_s: PositiveFloat | None = None
+
+
+class ScheduleSpec(Frozen):
+    """A shorter (or longer) schedule than the protocol's, stated in the session script.
+
+    ``repetitions`` and ``rest_after_s`` replace the values of the named blocks; the protocol
+    file is stored unchanged and the session script (stored too) says what was changed.
+    """
+
+    repetitions: dict[str, Annotated[int, Field(gt=0)]] = Field(default_factory=dict)
+    rest_after_s: dict[str, Annotated[float, Field(ge=0)]] = Field(default_factory=dict)
+    note: str = ""
 
 
 class SessionScript(Frozen):
     session: SessionInfo
     subjects: SubjectsSpec
     devices: dict[str, DeviceBinding] = Field(default_factory=dict)
+    safety: SafetySpec = Field(default_factory=SafetySpec)
+    schedule: ScheduleSpec = Field(default_factory=ScheduleSpec)
 
 
 @dataclass(frozen=True)
@@ -109,9 +205,86 @@ def load_session(path: str | Path) -> LoadedSession:
                 f"devices.{role}: role '{role}' ({roles[role].kind}) required by protocol "
                 f"'{protocol.model.protocol.id}' is not bound; add "
                 f"{role} = {{ driver = \"simulated\" }} or a real driver under [devices]", path)
+    for role, binding in model.devices.items():
+        _check_binding(role, roles[role].kind, binding, path)
+    protocol = _apply_schedule(protocol, model.schedule, path)
     all_sim = all(b.driver == "simulated" for b in model.devices.values())
     if all_sim and not model.subjects.simulated:
         raise ProtocolError(
             "subjects.simulated: every device is simulated, so the subjects must be simulated "
             "too; set simulated = true", path)
+    for role, binding in model.devices.items():
+        if (binding.driver == "simulated" and roles[role].kind in SIMULATED_INPUT_KINDS
+                and not model.subjects.simulated):
+            raise ProtocolError(
+                f"devices.{role}: a simulated '{roles[role].kind}' input records a simulated "
+                "person, but subjects.simulated is false (real subjects); bind a real driver "
+                "or set subjects.simulated = true", path)
     return LoadedSession(model, text, hashlib.sha256(text.encode()).hexdigest(), str(path), protocol)
+
+
+def role_limits(kind: str, limits: dict[str, Any]) -> Any:
+    """The safety-limits object for a role of ``kind`` with a binding's ``limits`` applied, or
+    None if that kind of role has no limits.
+
+    Raises
+    ------
+    ValueError
+        A key the limits class does not have, or a value it refuses (e.g. a stimulation cap
+        looser than the hardware's).
+    """
+    target = ROLE_LIMITS.get(kind)
+    if target is None:
+        if limits:
+            raise ValueError(f"a '{kind}' role has no safety limits to set; got {sorted(limits)}")
+        return None
+    module, name = target.split(":")
+    cls = getattr(importlib.import_module(module), name)
+    known = [f.name for f in dataclasses.fields(cls)]
+    for key in limits:
+        if key not in known:
+            raise ValueError(f"unknown limit {key!r} for a '{kind}' role; expected one of "
+                             f"{', '.join(known)}.{did_you_mean(key, known)}")
+    return cls(**limits)
+
+
+def _check_binding(role: str, kind: str, binding: Any, path: Path) -> None:
+    if binding.driver != "simulated":
+        allowed = DRIVER_ROLES[binding.driver]
+        if kind not in allowed:
+            able = sorted(d for d, kinds in DRIVER_ROLES.items() if kind in kinds)
+            raise ProtocolError(
+                f"devices.{role}.driver: driver {binding.driver!r} cannot be a '{kind}' role (it "
+                f"serves {', '.join(allowed)}); for '{kind}' use "
+                f"{', '.join(repr(d) for d in ['simulated', *able])}", path)
+    if binding.safe is not None and kind not in ("hand", "prosthetic-hand", "gripper"):
+        raise ProtocolError(f"devices.{role}.safe: only hands and grippers have a choice of safe "
+                            f"state; '{role}' is a '{kind}' role", path)
+    try:
+        role_limits(kind, dict(binding.limits))
+    except (TypeError, ValueError) as exc:
+        raise ProtocolError(f"devices.{role}.limits: {exc}", path) from None
+
+
+def _apply_schedule(protocol: LoadedProtocol, schedule: ScheduleSpec, path: Path) -> LoadedProtocol:
+    """The protocol with the session script's schedule changes applied to its blocks."""
+    if not schedule.repetitions and not schedule.rest_after_s:
+        return protocol
+    ids = [b.id for b in protocol.model.blocks]
+    for key, table in (("repetitions", schedule.repetitions),
+                       ("rest_after_s", schedule.rest_after_s)):
+        for block in table:
+            if block not in ids:
+                raise ProtocolError(
+                    f"schedule.{key}.{block}: protocol '{protocol.model.protocol.id}' has no "
+                    f"block '{block}'; its blocks are {', '.join(ids)}.{did_you_mean(block, ids)}",
+                    path)
+    blocks = []
+    for b in protocol.model.blocks:
+        update: dict[str, Any] = {}
+        if b.id in schedule.repetitions:
+            update["repetitions"] = schedule.repetitions[b.id]
+        if b.id in schedule.rest_after_s:
+            update["rest_after_s"] = schedule.rest_after_s[b.id]
+        blocks.append(b.model_copy(update=update) if update else b)
+    return dataclasses.replace(protocol, model=protocol.model.model_copy(update={"blocks": blocks}))

@@ -6,6 +6,7 @@ from __future__ import annotations
 import os
 import signal
 import subprocess
+import threading
 import sys
 import time
 from pathlib import Path
@@ -85,3 +86,88 @@ def test_ctrl_c_on_the_command_line_exits_130(tmp_path: Path) -> None:
     with StoreReader(store) as r:
         assert any(a["status"] == "aborted" and a["outcome"]["reason"] ==
                    "emergency stop (SIGINT)" for a in r.attempts())
+
+
+class _ConsoleKeyOnLetGo(AutoPrompter):
+    """The experimenter types the stop key while the subject holds the first object, then
+    chooses to retry the trial."""
+
+    def __init__(self, rig):
+        super().__init__(rig)
+        self.stops: list[str] = []
+
+    def prompt(self, t_s, text, *, action=None, choices=("ok",), **data):
+        answer = super().prompt(t_s, text, action=action, choices=choices, **data)
+        if action == "let-go" and not self.stops:
+            self.rig.estop.request("console key")      # as the console reader thread does
+        return answer
+
+    def decide_after_stop(self, t_s, entry, reason):
+        self.stops.append(reason)
+        return "retry"
+
+
+def test_stop_inside_a_trial_ends_it_within_one_tick_and_retry_continues(tmp_path: Path) -> None:
+    session = write_short_session(tmp_path)
+    store = tmp_path / "s.sqlite"
+    prompters = []
+
+    def factory(rig):
+        prompters.append(_ConsoleKeyOnLetGo(rig))
+        return prompters[0]
+
+    summary = run_session(session, store_path=store, prompter_factory=factory)
+    assert prompters[0].stops == ["emergency stop (console key)"]
+    assert summary.completed == summary.planned and summary.skipped == 0
+    with StoreReader(store) as r:
+        aborted = [a for a in r.attempts() if a["status"] == "aborted"]
+        assert len(aborted) == 1 and aborted[0]["outcome"]["reason"] == \
+            "emergency stop (console key)"
+        stop_t = next(e["t_s"] for e in r.events(aborted[0]["id"])
+                      if e["kind"] == "emergency-stop")
+        let_go_t = next(e["t_s"] for e in r.events(aborted[0]["id"])
+                        if e["kind"] == "prompt" and e["data"]["action"] == "let-go")
+        assert 0 <= stop_t - let_go_t <= 1 / 100 + 1e-9          # within one 10 ms tick
+        force = r.stream(aborted[0]["id"], "fingertip_force")
+        assert force.t_s[-1] <= stop_t + 1e-9                   # kept up to the stop
+        retried = [a for a in r.attempts() if a["plan_index"] == aborted[0]["plan_index"]]
+        assert [a["status"] for a in retried] == ["aborted", "completed"]
+        decisions = [e["text"] for e in r.events() if e["kind"] == "decision"]
+        assert "after the emergency stop: retry" in decisions
+
+
+def test_console_key_outside_a_loop_stops_at_once(tmp_path: Path) -> None:
+    import os as _os
+
+    from protocols.context import EmergencyStopped
+    from sessions.estop import EmergencyStop
+    from sessions.prompts import ConsolePrompter
+
+    made_safe = []
+
+    class _Rig:
+        estop = EmergencyStop(lambda: made_safe.append(time.monotonic()))
+
+    rfd, wfd = _os.pipe()
+    prompter = ConsolePrompter(_Rig(), stream=_os.fdopen(rfd))
+    with _Rig.estop.armed(), pytest.raises(EmergencyStopped) as info:
+        _os.write(wfd, b"e\n")
+        deadline = time.monotonic() + 5
+        while time.monotonic() < deadline:
+            time.sleep(0.005)
+    assert info.value.source == "console key" and len(made_safe) == 1
+    # a line typed while no question is pending is not an answer to the next question
+    _Rig.estop.clear()
+    _os.write(wfd, b"skip\n")
+    time.sleep(0.05)
+    answers = []
+    asker = threading.Thread(target=lambda: answers.append(
+        prompter.decide_after_stop(0.0, None, "emergency stop (console key)")))
+    asker.start()
+    deadline = time.monotonic() + 5
+    while not prompter._asking.is_set() and time.monotonic() < deadline:
+        time.sleep(0.005)
+    _os.write(wfd, b"stop\n")
+    asker.join(5)
+    _os.close(wfd)
+    assert answers == ["stop"]

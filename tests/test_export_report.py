@@ -501,12 +501,13 @@ def test_report_with_too_few_complete_subjects_says_why(tmp_path: Path) -> None:
 
 def test_report_refuses_another_study(tmp_path: Path) -> None:
     store = tiny_store(tmp_path / "s.sqlite", kind="perform-gesture", results=[],
-                       protocol_id="esf-grasp-sets")
+                       protocol_id="sign-language")
     with pytest.raises(AnalysisError, match=r"write_report handles the 'force-level-tracking' "
                                             r"study and the studies \['target-acquisition', "
-                                            r"'balance', 'aan-grasp'\], each in a store of its "
-                                            r"own, but the store holds protocol\(s\) "
-                                            r"\['esf-grasp-sets'\]"):
+                                            r"'balance', 'aan-grasp', 'esf-grasp-sets', "
+                                            r"'gesture-elm', 'motion-patterns-svm'\], each in a "
+                                            r"store of its own, but the store holds "
+                                            r"protocol\(s\) \['sign-language'\]"):
         write_report(store, tmp_path / "rep")
     assert not (tmp_path / "rep").exists()   # nothing written for a store it cannot report
 

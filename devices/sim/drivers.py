@@ -17,7 +17,8 @@ from ..base import (Display, EmgSource, GloveActuator, HandActuator, ImuSource, 
                     VibrotactileActuator)
 from ..safety import GloveLimits, HandLimits, VibrationLimits
 
-__all__ = ["WorldHolder", "SimEmg", "SimImu", "SimHand", "SimGlove", "SimVibration", "SimDisplay"]
+__all__ = ["WorldHolder", "SimEmg", "SimImu", "SimHand", "SimGlove", "SimVibration", "SimDisplay",
+           "SimStimulator", "SimProstheticHand", "SimVibrationMotors"]
 
 
 class WorldHolder:
@@ -134,3 +135,74 @@ class SimDisplay(Display):
         self.state.update(state)
         if self._h.world is not None:
             self._h.world.show(**state)
+
+
+# -- ESF grasp study (paper 001): stimulator, prosthetic hand, vibration motors -------------------
+
+from ..base import ElectrotactileStimulator, ProstheticHand, VibrationMotorArray  # noqa: E402
+from ..safety import (ProstheticHandLimits, StimulationCommand, StimulationLimits,  # noqa: E402
+                      VibrationMotorLimits)
+
+
+class SimStimulator(ElectrotactileStimulator):
+    """Simulated electrotactile stimulator: what the electrodes deliver reaches the subject's
+    skin in the world (after the world's latency); every command sent is kept in ``sent``."""
+
+    driver = "simulated"
+
+    def __init__(self, role: str, holder: WorldHolder, channels: list[str],
+                 limits: StimulationLimits, **kw: Any) -> None:
+        super().__init__(role, channels, limits, **kw)
+        self._h = holder
+        self.sent: list[StimulationCommand] = []
+
+    def _write_channel(self, command: StimulationCommand) -> None:
+        self.sent.append(command)
+        if self._h.world is not None and hasattr(self._h.world, "stimulate"):
+            self._h.world.stimulate(command.channel, command.frequency_hz)
+
+
+class SimProstheticHand(ProstheticHand):
+    """Simulated HIT/DLR Prosthetic Hand II (motor lag, contact, slip: the world's model)."""
+
+    driver = "simulated"
+
+    def __init__(self, role: str, holder: WorldHolder, motors: list[str],
+                 limits: ProstheticHandLimits) -> None:
+        super().__init__(role, motors, limits)
+        self._h = holder
+        self.sent: list[list[float]] = []
+
+    def _write_preshape(self, grasp_type: str) -> None:
+        self._h.get().preshape(grasp_type)
+
+    def _write_close(self, torques_nm: list[float]) -> None:
+        self.sent.append(torques_nm)
+        if self._h.world is not None:
+            self._h.world.close(torques_nm)
+
+    def _write_open_hand(self) -> None:
+        self._h.get().open_hand()
+
+    def positions(self) -> np.ndarray:
+        return self._h.get().positions()
+
+    def torques(self) -> np.ndarray:
+        return self._h.get().torques()
+
+
+class SimVibrationMotors(VibrationMotorArray):
+    """Simulated vibration motors on the upper arm; frequencies sent are kept in ``sent``."""
+
+    driver = "simulated"
+
+    def __init__(self, role: str, holder: WorldHolder, motors: list[str],
+                 limits: VibrationMotorLimits) -> None:
+        super().__init__(role, motors, limits)
+        self._h = holder
+        self.sent: list[tuple[int, float]] = []
+
+    def _write_frequency(self, motor: int, frequency_hz: float) -> None:
+        self.sent.append((motor, frequency_hz))
+        if self._h.world is not None and hasattr(self._h.world, "vibrate_motor"):
+            self._h.world.vibrate_motor(motor, frequency_hz)

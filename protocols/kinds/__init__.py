@@ -25,6 +25,11 @@ KINDS: dict[str, str] = {
     "grasp-estimate": "glove:GraspEstimateKind",
     "reference-force": "glove:ReferenceForceKind",
     "aan-grasp": "glove:AssistGraspKind",
+    "motion-pattern-calibration": "patterns:MotionPatternCalibrationKind",
+    "motion-pattern-svm": "patterns:MotionPatternSvmKind",
+    "gesture-calibration": "gesture:GestureCalibrationKind",
+    "gesture": "gesture:GestureKind",
+    "esf-grasp": "esf:EsfGraspKind",
 }
 
 

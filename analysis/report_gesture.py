@@ -1,0 +1,260 @@
+"""Report of the smart-glove gesture study (paper 003).
+
+Sections: the ELM training recordings (training and testing accuracy per user), the paper's
+Table I layout (recognition accuracy per user per gesture, and overall) with the per-sample
+accuracy over the hold windows beside it, the confusion matrix (table and figure), and the
+gripper command log (what the recognised gestures asked the gripper to do, what was sent and
+what the rate limit held back).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from analysis.errors import AnalysisError
+from analysis.render import Block, heading, paragraph, render_html, render_md
+from analysis.report_cursor import header_blocks
+from analysis.store_io import attempts_table, session_protocol, trials_table
+from sessions.store import StoreReader
+
+__all__ = ["write_gesture_report", "PROTOCOL_ID", "accuracy_table", "confusion_matrix",
+           "gripper_log", "PAPER_TABLE_I"]
+
+PROTOCOL_ID = "gesture-elm"
+#: Paper 003, Table I: recognition accuracy (%) per user (rows) and gesture.
+PAPER_TABLE_I = {"relaxed": (69.17, 52.62, 72.92), "fist": (91.33, 100.0, 100.0),
+                 "pinch": (100.0, 100.0, 100.0)}
+
+
+def _pct(x: float) -> str:
+    return "-" if x is None or not np.isfinite(x) else f"{100 * x:.2f} %"
+
+
+def _gestures(reader: StoreReader, sessions: list[dict[str, Any]]) -> list[str]:
+    proto = session_protocol(reader, sessions[0]["name"])
+    return list(proto.get("gesture", {}).get("gestures", ["relaxed", "fist", "pinch"]))
+
+
+def accuracy_table(trials: pd.DataFrame, gestures: list[str],
+                   column: str = "correct") -> pd.DataFrame:
+    """Table I: accuracy per user (rows) per gesture (columns) and overall.
+
+    Parameters
+    ----------
+    trials : DataFrame
+        Rows of ``gesture`` trials (``subject, gesture, correct, sample_accuracy``).
+    gestures : list of str
+        Gesture names by label.
+    column : {"correct", "sample_accuracy"}
+        Trial accuracy (majority vote correct, 0/1) or the fraction of correctly classified
+        samples of each hold window.
+
+    Returns
+    -------
+    DataFrame
+        Columns ``user``, one ``"<GESTURE> - <label>"`` column per gesture, ``overall``,
+        ``trials``; one row per subject (in order of appearance) and a last row ``all users``.
+        Accuracies as text, ``"xx.xx %"``.
+    """
+    rows = []
+    subjects = list(dict.fromkeys(trials["subject"]))
+    for k, subject in enumerate(subjects + [None]):
+        sel = trials if subject is None else trials[trials["subject"] == subject]
+        name = "all users" if subject is None else f"USER {k + 1} ({subject})"
+        row: dict[str, str] = {"user": name}
+        for label, g in enumerate(gestures):
+            v = sel.loc[sel["gesture"] == g, column].astype(float)
+            row[f"{g.upper()} - {label}"] = _pct(v.mean() if len(v) else float("nan"))
+        row["overall"] = _pct(sel[column].astype(float).mean() if len(sel) else float("nan"))
+        row["trials"] = str(len(sel))
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def confusion_matrix(trials: pd.DataFrame, gestures: list[str]) -> pd.DataFrame:
+    """Counts of trials by prompted gesture (rows) and recognised gesture (columns)."""
+    m = pd.DataFrame(0, index=pd.Index(gestures, name="prompted"),
+                     columns=pd.Index(gestures, name="recognised"), dtype=int)
+    for g, p in zip(trials["gesture"], trials["predicted"]):
+        if g in m.index and p in m.columns:
+            m.loc[g, p] += 1
+    return m
+
+
+def gripper_log(reader: StoreReader) -> pd.DataFrame:
+    """Every gripper command the gesture trials asked for.
+
+    Returns
+    -------
+    DataFrame
+        Columns ``subject, plan_index, t_s, command, status`` (``sent`` or
+        ``rate-limited``), ``recognised`` (the gesture that asked for it).
+    """
+    rows = []
+    for a in reader.attempts("completed"):
+        if a["kind"] != "gesture":
+            continue
+        for e in reader.events(a["id"]):
+            if e["kind"] == "gripper":
+                d = e["data"] or {}
+                rows.append({"subject": a["subject"], "plan_index": a["plan_index"],
+                             "t_s": e["t_s"], "command": e["text"],
+                             "status": d.get("status", ""), "recognised": d.get("gesture", "")})
+    return pd.DataFrame(rows, columns=["subject", "plan_index", "t_s", "command", "status",
+                                       "recognised"])
+
+
+def _table(df: pd.DataFrame, caption: str) -> Block:
+    return Block("table", text=caption, header=[str(c) for c in df.columns],
+                 rows=[[str(v) for v in r] for r in df.itertuples(index=False)])
+
+
+def _confusion_figure(trials: pd.DataFrame, gestures: list[str], path: Path) -> Path:
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    subjects = list(dict.fromkeys(trials["subject"]))
+    panels = [("all users", trials)] + [(s, trials[trials["subject"] == s]) for s in subjects]
+    fig = Figure(figsize=(3.4 * len(panels), 3.6))
+    FigureCanvasAgg(fig)
+    for i, (title, sel) in enumerate(panels):
+        ax = fig.add_subplot(1, len(panels), i + 1)
+        m = confusion_matrix(sel, gestures).to_numpy(dtype=float)
+        share = m / np.maximum(m.sum(axis=1, keepdims=True), 1)
+        ax.imshow(share, vmin=0, vmax=1, cmap="Blues")
+        for r in range(len(gestures)):
+            for c in range(len(gestures)):
+                ax.text(c, r, f"{int(m[r, c])}\n{100 * share[r, c]:.0f} %", ha="center",
+                        va="center", fontsize=8, color="white" if share[r, c] > 0.6 else "black")
+        ax.set_xticks(range(len(gestures)), gestures, fontsize=8)
+        ax.set_yticks(range(len(gestures)), gestures if i == 0 else [], fontsize=8)
+        ax.set_xlabel("recognised")
+        if i == 0:
+            ax.set_ylabel("prompted")
+        ax.set_title(title, fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    return path
+
+
+def _training_table(reader: StoreReader) -> pd.DataFrame:
+    rows = []
+    for a in reader.attempts("completed"):
+        if a["kind"] != "gesture-calibration":
+            continue
+        s = a["summary"]
+        rows.append({"subject": a["subject"], "samples": str(sum(s.get("samples_by_gesture",
+                                                                       {}).values())),
+                     "train / test": f"{s.get('n_train')} / {s.get('n_test')}",
+                     "hidden nodes": str(s.get("n_hidden")),
+                     "training accuracy": _pct(s.get("train_accuracy", float("nan"))),
+                     "testing accuracy": _pct(s.get("test_accuracy", float("nan")))})
+    return pd.DataFrame(rows)
+
+
+def _methods(proto: dict[str, Any], gestures: list[str]) -> Block:
+    g = proto.get("gesture", {})
+    trial = next((t for b in proto.get("blocks", []) for t in b.get("trials", [])
+                  if t.get("kind") == "gesture"), {})
+    commands = g.get("commands", {})
+    mapping = ", ".join(f"{k} -> {v}" for k, v in commands.items())
+    return paragraph(
+        f"Features: the raw ADC codes of one glove sample (index and middle flex sensors, "
+        f"thumb FSR){', standardised' if g.get('scaling', 'standard') == 'standard' else ''}. "
+        f"ELM: {g.get('n_hidden', '?')} sigmoid hidden nodes, input weights and biases uniform "
+        "in [-1, 1], output weights beta = pinv(H) T, class = argmax. Each gesture trial: "
+        f"{trial.get('settle_s', 1.5):g} s to form the prompted gesture, then every sample "
+        f"of a {trial.get('hold_s', 2.0):g} s hold window is classified and the gesture with "
+        "most votes is the trial's prediction (ties: the larger summed ELM score). Trial "
+        "accuracy is the share of trials whose prediction is the prompted gesture; sample "
+        "accuracy the share of hold-window samples classified correctly. Gripper: "
+        f"{mapping or 'none'}; in a hand-over trial the {g.get('handover_release_on', 'pinch')} "
+        "sends release.")
+
+
+def write_gesture_report(store_path: str | Path, out_dir: str | Path) -> Path:
+    """Write ``report.html``, ``report.md`` and ``figures/`` for a gesture-elm store.
+
+    Raises
+    ------
+    AnalysisError
+        The store holds no session or no completed gesture trial.
+    """
+    out = Path(out_dir)
+    with StoreReader(store_path) as reader:
+        sessions = reader.sessions()
+        if not sessions:
+            raise AnalysisError(f"store {str(store_path)!r} holds no session; run one first")
+        trials = trials_table(reader)
+        attempts = attempts_table(reader)
+        if trials.empty or "predicted" not in trials:
+            raise AnalysisError(f"store {str(store_path)!r} has no completed gesture trials")
+        trials = trials[trials["predicted"].notna()]
+        gestures = _gestures(reader, sessions)
+        proto = session_protocol(reader, sessions[0]["name"])
+        figs = out / "figures"
+        figs.mkdir(parents=True, exist_ok=True)
+        blocks: list[Block] = [heading(1, "Report: smart-glove gesture recognition with an "
+                                          "ELM")]
+        blocks += header_blocks(sessions, trials, attempts)
+        planned = sum(1 for s in sessions for e in s["plan"] if e["kind"] == "gesture")
+        blocks.append(paragraph(f"Gesture trials: {planned} planned, {len(trials)} with a "
+                                "result row."))
+        blocks += [heading(2, "Methods"), _methods(proto, gestures)]
+        train = _training_table(reader)
+        blocks += [heading(2, "ELM training"), paragraph(
+            "Each user's labelled training recording; the testing accuracy is on the "
+            "stratified held-out samples (paper 003: nearly 94 % at best).")]
+        if len(train):
+            blocks.append(_table(train, "Training and testing accuracy per user"))
+        blocks += [heading(2, "Gesture recognition"),
+                   _table(accuracy_table(trials, gestures),
+                          "Table I: gesture recognition results (trial accuracy, majority vote "
+                          "over the hold window)"),
+                   _table(accuracy_table(trials, gestures, "sample_accuracy"),
+                          "Sample accuracy: share of hold-window samples classified correctly")]
+        paper = pd.DataFrame([{"user": f"USER {k + 1}", **{
+            f"{g.upper()} - {i}": f"{PAPER_TABLE_I[g][k]:.2f} %" for i, g in enumerate(gestures)
+            if g in PAPER_TABLE_I}} for k in range(3)])
+        blocks.append(_table(paper, "Paper 003, Table I, for comparison"))
+        acc = trials.groupby("gesture")["correct"].mean()
+        worst = min(gestures, key=lambda g: acc.get(g, np.inf))
+        blocks.append(paragraph(f"Least accurate gesture over all users: {worst} "
+                                f"({_pct(acc.get(worst, float('nan')))})."))
+        cm = confusion_matrix(trials, gestures)
+        cm_rows = []
+        for g in gestures:
+            n = int(cm.loc[g].sum())
+            cm_rows.append([g] + [f"{int(cm.loc[g, p])} ({_pct(cm.loc[g, p] / n) if n else '-'})"
+                                  for p in gestures] + [str(n)])
+        blocks += [heading(2, "Confusion matrix"),
+                   Block("table", text="Trials by prompted (rows) and recognised (columns) "
+                         "gesture, all users (row %)", header=["prompted"] + gestures + ["n"],
+                         rows=cm_rows)]
+        _confusion_figure(trials, gestures, figs / "confusion_matrix.png")
+        blocks.append(Block("figure", src="figures/confusion_matrix.png",
+                            alt="confusion matrices", text="Confusion matrices: all users and "
+                            "each user (count and row %)."))
+        log = gripper_log(reader)
+        blocks.append(heading(2, "Gripper commands"))
+        if log.empty:
+            blocks.append(paragraph("No gripper command was asked for."))
+        else:
+            summary = (log.groupby(["recognised", "command", "status"]).size()
+                       .rename("count").reset_index())
+            blocks.append(paragraph(
+                f"{len(log)} commands asked for, {int((log['status'] == 'sent').sum())} sent, "
+                f"{int((log['status'] == 'rate-limited').sum())} held back by the rate limit; "
+                f"by command: " + ", ".join(f"{c} {n}" for c, n in
+                                            log["command"].value_counts().items()) + "."))
+            blocks.append(_table(summary, "Gripper commands by recognised gesture"))
+            blocks.append(_table(log.head(12).assign(t_s=lambda d: d["t_s"].map("{:.2f}".format)),
+                                 "The first commands of the log (session time, s)"))
+        (out / "report.md").write_text(render_md(blocks), encoding="utf-8")
+        path = out / "report.html"
+        path.write_text(render_html(blocks, "handlab report: gesture-elm"), encoding="utf-8")
+    return path

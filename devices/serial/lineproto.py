@@ -1,0 +1,136 @@
+"""Framing of the handlab serial line protocol (``PROTOCOLS.md`` in this package, section 1).
+
+Pure Python, no I/O: :func:`format_line` builds the bytes of one message, :func:`parse_line`
+checks and splits one received line, and :class:`LineAssembler` cuts a byte stream (partial
+reads, garbage, over-long lines) into lines.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+
+from ..base import DeviceError
+
+__all__ = ["PROTOCOL_VERSION", "MAX_LINE_BYTES", "LineProtocolError", "checksum",
+           "format_field", "format_line", "parse_line", "LineAssembler"]
+
+PROTOCOL_VERSION = 1
+MAX_LINE_BYTES = 192
+
+
+class LineProtocolError(DeviceError, ValueError):
+    """A line does not follow the handlab line protocol."""
+
+
+def checksum(payload: bytes) -> int:
+    """XOR of every byte of ``payload`` (the NMEA 0183 checksum)."""
+    cs = 0
+    for b in payload:
+        cs ^= b
+    return cs
+
+
+def format_field(value: object) -> str:
+    """One field: ints as decimal, floats with up to 6 decimals (no exponent), str as is."""
+    if isinstance(value, bool):
+        raise LineProtocolError(f"a protocol field cannot be a bool; got {value!r}")
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, float):
+        text = f"{value:.6f}".rstrip("0").rstrip(".")
+        return "0" if text in ("-0", "") else text
+    text = str(value)
+    if not text or any(c == " " or c == "*" or not 0x20 < ord(c) < 0x7F for c in text):
+        raise LineProtocolError(f"a protocol field must be printable ASCII without spaces or "
+                                f"'*'; got {value!r}")
+    return text
+
+
+def format_line(tag: str, *fields: object) -> bytes:
+    """The bytes of one message: ``TAG FIELD...*CS\\n``.
+
+    Examples
+    --------
+    >>> format_line("PING", 1)
+    b'PING 1*01\\n'
+    """
+    payload = " ".join([format_field(tag), *(format_field(f) for f in fields)]).encode("ascii")
+    line = payload + b"*%02X\n" % checksum(payload)
+    if len(line) > MAX_LINE_BYTES:
+        raise LineProtocolError(f"message {payload[:40]!r}... is {len(line)} bytes long; the "
+                                f"protocol allows at most {MAX_LINE_BYTES}")
+    return line
+
+
+def parse_line(line: bytes) -> list[str]:
+    """Check the checksum of one line (without its line end) and split it into fields.
+
+    Leading bytes outside printable ASCII are skipped first (noise after a reset).
+
+    Raises
+    ------
+    LineProtocolError
+        The checksum is missing or wrong, or the line is not ASCII.
+    """
+    start = 0
+    while start < len(line) and not 0x20 <= line[start] <= 0x7E:
+        start += 1
+    body = line[start:].rstrip(b"\r")
+    star = body.rfind(b"*")
+    if star < 1 or len(body) - star != 3:
+        raise LineProtocolError(f"line {bytes(line)!r} has no '*CS' checksum at its end")
+    payload, cs_text = body[:star], body[star + 1:]
+    try:
+        cs = int(cs_text, 16)
+        text = payload.decode("ascii")
+    except (ValueError, UnicodeDecodeError):
+        raise LineProtocolError(f"line {bytes(line)!r} is not ASCII with a hexadecimal "
+                                "checksum") from None
+    if cs != checksum(payload):
+        raise LineProtocolError(f"line {bytes(line)!r}: checksum {cs_text.decode('ascii')} "
+                                f"does not match the payload ({checksum(payload):02X})")
+    fields = text.split(" ")
+    if not fields[0] or any(not f for f in fields):
+        raise LineProtocolError(f"line {bytes(line)!r} has empty fields")
+    return fields
+
+
+class LineAssembler:
+    """Cut a byte stream into lines.
+
+    Bytes are kept until a ``\\n`` arrives, so a line split over several reads comes out whole.
+    A line longer than ``max_bytes`` is discarded up to the next ``\\n`` and counted in
+    ``overlong``.
+    """
+
+    def __init__(self, max_bytes: int = MAX_LINE_BYTES) -> None:
+        self.max_bytes = max_bytes
+        self._buf = bytearray()
+        self._discarding = False
+        self.overlong = 0
+
+    def reset(self) -> None:
+        """Forget a partial line (after a reconnection)."""
+        self._buf.clear()
+        self._discarding = False
+
+    def feed(self, data: bytes) -> Iterable[bytes]:
+        """Lines (without ``\\n``) completed by ``data``."""
+        out: list[bytes] = []
+        start = 0
+        while True:
+            nl = data.find(b"\n", start)
+            chunk = data[start:] if nl < 0 else data[start:nl]
+            if not self._discarding:
+                self._buf += chunk
+                if len(self._buf) > self.max_bytes:
+                    self._buf.clear()
+                    self._discarding = True
+                    self.overlong += 1
+            if nl < 0:
+                return out
+            if not self._discarding and self._buf:
+                out.append(bytes(self._buf))
+            self._buf.clear()
+            self._discarding = False
+            start = nl + 1

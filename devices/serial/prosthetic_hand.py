@@ -1,0 +1,156 @@
+"""The HIT/DLR Prosthetic Hand II layout on a serial port (paper 001; ``PROTOCOLS.md``
+section 4.5).
+
+A :class:`~devices.base.ProstheticHand` on a controller that speaks the handlab ``hand``
+protocol: ``preshape`` sends ``PRESHAPE``, ``close_fingers`` (closing force per motor, cap of
+:class:`~devices.safety.ProstheticHandLimits` applied by the base class) ``CLOSE``,
+``open_hand`` ``OPEN``; positions and base-joint torques come from the ``H`` stream. The
+instruction frames of the paper's Table 5 (:mod:`devices.hitdlr`) are sent by name with
+:meth:`SerialProstheticHand.instruction`.
+"""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import numpy as np
+
+from ..base import DeviceError, ProstheticHand
+from ..hitdlr import INSTRUCTION_FRAMES
+from ..safety import ProstheticHandLimits
+from .device import SerialDevice
+from .hand import HAND_SAFE_ACTIONS
+
+__all__ = ["SerialProstheticHand"]
+
+STATE_RATE_HZ = 50.0     # the reference firmware's stream; not stated in the paper
+
+
+class SerialProstheticHand(SerialDevice, ProstheticHand):
+    """Three motors (thumb, index, the other three fingers) with position and torque sensors.
+
+    Parameters
+    ----------
+    port : str
+        Serial port or pyserial URL.
+    role : str
+    motors : sequence of str
+        Motor names; the controller must report as many joints and as many torque channels.
+    limits : ProstheticHandLimits or None
+        Closing-force cap per motor (default 1.2 N m).
+    safe : {"hold", "open"}
+        What :meth:`safe_state` does: stop squeezing and hold the posture (the role's
+        default: a held object is not dropped), or open the hand.
+    clock : callable or None
+        Session time (s) for the sample timestamps; ``time.monotonic`` if None.
+    baudrate : int
+    buffer_s : float
+        State samples kept for a reader that does not read (s).
+    **link
+        Options of :class:`~devices.serial.transport.LineTransport`.
+    """
+
+    driver = "hitdlr-hand"
+    kind = "hand"
+
+    def __init__(self, port: str, *, role: str = "hand",
+                 motors: Sequence[str] = ("thumb", "index", "others"),
+                 limits: ProstheticHandLimits | None = None, safe: str = "hold",
+                 clock: Callable[[], float] | None = None, baudrate: int = 115200,
+                 buffer_s: float = 30.0, **link: Any) -> None:
+        if safe not in HAND_SAFE_ACTIONS:
+            raise DeviceError(f"{role}: Invalid value for the 'safe' parameter. Allowed values "
+                              f"are 'hold', 'open', but got {safe!r} instead.")
+        ProstheticHand.__init__(self, role, list(motors), limits or ProstheticHandLimits())
+        self.safe_action = safe
+        n = len(self.motors)
+        self.stream_channels = [f"q_{m}" for m in self.motors] + [f"tau_{m}" for m in self.motors]
+        self._state_lock = threading.Lock()
+        self._q = np.full(n, np.nan)
+        self._tau = np.full(n, np.nan)
+        self._init_link(port, clock=clock, baudrate=baudrate, buffer_s=buffer_s, link=link)
+
+    def _nominal_rate_hz(self) -> float:
+        return STATE_RATE_HZ
+
+    def _check_identity(self) -> None:
+        ident = self._link.identity
+        assert ident is not None
+        n = len(self.motors)
+        try:
+            n_torques, unit = int(ident.extra[0]), ident.extra[1]
+        except (IndexError, ValueError):
+            raise DeviceError(f"{self.role}: the hand on {self.port} answered ID without its "
+                              f"torque channels and unit (got {' '.join(ident.extra)!r})") \
+                from None
+        if ident.n_channels != n or n_torques != n:
+            raise DeviceError(f"{self.role}: the hand on {self.port} has {ident.n_channels} "
+                              f"motors and {n_torques} torque sensors; the driver was "
+                              f"configured for {n} ({', '.join(self.motors)})")
+        if unit != "Nm":
+            raise DeviceError(f"{self.role}: the hand on {self.port} measures {unit!r}; the "
+                              "prosthetic-hand role needs base-joint torques ('Nm')")
+
+    # -- stream --------------------------------------------------------------------------------
+
+    def _on_sample(self, fields: list[str]) -> list[float] | None:
+        if fields[0] != "H":
+            return None
+        values = [float(x) for x in fields[2:]]
+        n = len(self.motors)
+        if len(values) != 2 * n:
+            raise ValueError(f"{len(values)} values; expected {n} positions and {n} torques")
+        with self._state_lock:
+            self._q = np.asarray(values[:n])
+            self._tau = np.asarray(values[n:])
+        return values
+
+    def positions(self) -> np.ndarray:
+        """Latest motor positions (rad), shape (n_motors,); NaN before the first sample."""
+        with self._state_lock:
+            return self._q.copy()
+
+    def torques(self) -> np.ndarray:
+        """Latest base-joint torques (N m), shape (n_motors,); NaN before the first sample."""
+        with self._state_lock:
+            return self._tau.copy()
+
+    def read_state(self) -> Any:
+        """Positions then torques, shape (n_samples, 2 n_motors), since the last call."""
+        return self._drain()
+
+    # -- commands ------------------------------------------------------------------------------
+
+    def _write_preshape(self, grasp_type: str) -> None:
+        self._send("PRESHAPE", grasp_type)
+
+    def _write_close(self, torques_nm: list[float]) -> None:
+        self._send("CLOSE", *(round(t, 3) for t in torques_nm))
+
+    def _write_open_hand(self) -> None:
+        self._send("OPEN", key="MOVE")
+
+    def safe_state(self) -> None:
+        """``HOLD`` (no closing force, posture held) or ``OPEN``, as configured by ``safe``;
+        sent before anything queued."""
+        self._send("OPEN" if self.safe_action == "open" else "HOLD", urgent=True)
+
+    def instruction(self, name: str) -> bool:
+        """Send the instruction frame ``name`` of paper 001's Table 5 (``grasp``, ``unclench``,
+        ``pinch``); False if the link is down.
+
+        Raises
+        ------
+        DeviceError
+            ``name`` is not one of the frames of :data:`devices.hitdlr.INSTRUCTION_FRAMES`.
+        """
+        frame = INSTRUCTION_FRAMES.get(name) if isinstance(name, str) else None
+        if frame is None:
+            raise DeviceError(f"{self.role}: unknown instruction {name!r}; expected one of "
+                              f"{', '.join(INSTRUCTION_FRAMES)}")
+        return self._send("FRAME", frame, key="MOVE")
+
+    def _harmless_command(self) -> tuple[str, tuple[Any, ...]]:
+        return "HOLD", ()

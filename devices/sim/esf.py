@@ -1,0 +1,402 @@
+"""A simulated world of the ESF grasp study (paper 001): a subject wearing the HIT/DLR
+Prosthetic Hand II, six EMG envelope electrodes, three electrotactile electrodes on the upper
+arm (A thumb, B index, C the other three fingers) and three vibration motors beside them.
+
+The hand
+    Three motors (thumb, index, other three fingers). Preshape drives each motor to the
+    posture of the grasp type; closing moves a motor at :data:`MOTOR_SPEED_RAD_S` until its
+    fingers touch the object, after which its base-joint torque follows the commanded closing
+    force with a first-order lag (``motor_tau_s``). Torques are in the unit of the paper's
+    Table 1 (printed as N m); the slip model reads them as the fingertip normal force of each
+    finger the motor drives.
+The slip model
+    When the subject lifts, the object stays in the hand if friction can carry its weight,
+    ``friction * sum_m(c_m * tau_m) >= m g``, with ``c_m`` the fingers a motor drives
+    (:data:`CONTACTS`: 1, 1, 3) and ``friction`` the object's effective friction coefficient
+    (surface friction and the form closure of the grasp). Otherwise it slips out: the fingers
+    close on nothing and the torques fall to zero, which the trial sees on the sensors. None
+    of the paper's objects is fragile, so too much force does no harm here.
+The subject
+    Closes the hand by contracting the flexor (its EMG envelope crosses the trial's activity
+    threshold) and stops when satisfied; lifts and releases on the cues. What "satisfied"
+    means depends on the condition shown on the display:
+
+    * ``NESF`` (vision only): the subject anticipates the closing force by eye, a log-normal
+      draw around the middle of the object's target-grade band (``visual_sd``, wider for
+      objects of no stated size, and ``visual_bias``), and stops contracting when the hand's
+      commanded force reaches it (as timing the contraction does: the hand closes at a
+      constant rate). There is no force sense.
+    * ``WESF``: raises the force until the grade felt on the strongest active electrode reaches
+      the object's target grade, then relaxes after the reaction time (plus the stimulator's
+      50 ms latency). Each true grade is felt as itself with probability
+      ``esf_correct[g - 1]``, else as a neighbouring grade, drawn once per grasp.
+    * ``WVM``: the same with the vibration motors and ``vib_correct``: healthy subjects
+      distinguish the high frequencies (power grasps) better than with ESF and the low ones
+      (hook and pinch) worse; the amputee feels vibration worse throughout ("skin stimulation
+      may work better than vibration feelings", section 4.4).
+
+Every random draw of a grasp is made when the world is built, so a grasp depends only on the
+subject's profile and the world's seed.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from models.esf import GRASP_SPLITS
+
+__all__ = ["EsfObject", "EsfProfile", "EsfWorld", "esf_cohort", "holds", "normal_force",
+           "holding_closure", "CONTACTS", "G_M_S2", "AMPUTEE_PREFIX"]
+
+G_M_S2 = 9.81
+#: Fingers driven by each motor (thumb, index, the other three).
+CONTACTS = (1.0, 1.0, 3.0)
+#: Grasp type -> share of the closure force per motor (eq. 8 for the pinch).
+SPLITS = GRASP_SPLITS
+OPEN_RAD = 0.0
+CLOSED_RAD = 1.6
+MOTOR_SPEED_RAD_S = 2.0
+PRESHAPE_RAD = {"grasp": (0.2, 0.2, 0.2), "hook": (0.0, 0.3, 0.3), "pinch": (0.3, 0.3, 1.4)}
+DEFAULT_DIAMETER_MM = 60.0
+#: Subject ids starting with this (any case) get the amputee profile.
+AMPUTEE_PREFIX = "amp"
+#: What the subject has learned (Table 1): the frequency of each grade, and the middle of
+#: each grade's force band (the top band, > 0.85, taken as 0.85-1.05).
+_GRADE_FREQUENCIES_HZ = (2.0, 10.0, 20.0, 40.0, 80.0, 120.0)
+_BAND_CENTRE = (0.025, 0.15, 0.35, 0.55, 0.75, 0.95)
+
+
+@dataclass(frozen=True)
+class EsfObject:
+    """An object of Table 4: grasp type, weight (g), effective friction coefficient, target
+    grade (1..6) and size D (mm; None where the paper gives none)."""
+
+    name: str
+    grasp_type: str
+    weight_g: float
+    friction: float
+    target_grade: int
+    diameter_mm: float | None = None
+
+    def contact_rad(self, motor: int) -> float:
+        """Position at which motor ``motor``'s fingers touch the object."""
+        if self.grasp_type == "pinch":
+            return 0.9
+        if self.grasp_type == "hook":
+            return 1.2
+        d = self.diameter_mm if self.diameter_mm is not None else DEFAULT_DIAMETER_MM
+        return float(min(1.4, max(0.25, 1.45 - d / 80.0)))
+
+
+def normal_force(torques: "list[float] | tuple[float, ...]") -> float:
+    """Total grip force on the object: ``sum_m(c_m * tau_m)``."""
+    return float(sum(c * max(t, 0.0) for c, t in zip(CONTACTS, torques)))
+
+
+def holds(obj: EsfObject, torques: "list[float] | tuple[float, ...]") -> bool:
+    """True if the grasp carries the object: ``friction * normal_force >= m g``."""
+    return obj.friction * normal_force(torques) >= obj.weight_g / 1000.0 * G_M_S2
+
+
+def holding_closure(obj: EsfObject) -> float:
+    """The per-motor closing force (on the motors the grasp type loads fully, half of it on
+    each for a pinch: the force a felt grade codes) at which the object just holds."""
+    w = SPLITS[obj.grasp_type]
+    per_unit = sum(c * s for c, s in zip(CONTACTS, w))
+    return obj.weight_g / 1000.0 * G_M_S2 / (obj.friction * per_unit) * max(w)
+
+
+@dataclass(frozen=True)
+class EsfProfile:
+    """Traits of one simulated prosthesis user."""
+
+    subject: str
+    amputee: bool
+    reaction_time_s: float
+    effort: float                        # flexor activation while closing (0..1)
+    emg_gain_v: float                    # envelope at full activation (V)
+    emg_rest_v: float
+    emg_noise_v: float
+    visual_sd: float                     # log SD of the force anticipated by eye
+    visual_bias: float                   # log bias of that anticipation
+    esf_correct: tuple[float, ...]       # P(grade g felt as g), electrotactile, g = 1..6
+    vib_correct: tuple[float, ...]       # the same for vibration
+    give_up_s: float                     # stops contracting after this long without the target
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+_VIB_HEALTHY = (0.55, 0.6, 0.7, 0.85, 0.95, 0.97)
+
+
+def esf_cohort(subjects: list[str], seed: int) -> list[EsfProfile]:
+    """One profile per subject; person ``i`` depends only on ``seed`` and ``i``.
+
+    Ids starting with ``amp`` (e.g. ``amp-01``) get the amputee profile: a longer reaction
+    time, ESF felt almost as well as by healthy subjects, vibration felt much worse.
+    """
+    out = []
+    for i, sid in enumerate(subjects):
+        r = np.random.default_rng([seed, 1001, i])
+        amp = sid.lower().startswith(AMPUTEE_PREFIX)
+        esf_p = r.uniform(0.86, 0.9, size=6) if amp else r.uniform(0.9, 0.95, size=6)
+        vib_p = np.asarray(_VIB_HEALTHY) + r.uniform(-0.03, 0.02, size=6)
+        if amp:
+            vib_p = np.maximum(0.3, vib_p - 0.3)
+        out.append(EsfProfile(
+            subject=sid, amputee=amp,
+            reaction_time_s=float(r.uniform(0.3, 0.4) if amp else r.uniform(0.25, 0.33)),
+            effort=float(r.uniform(0.5, 0.8)), emg_gain_v=float(r.uniform(2.0, 3.0)),
+            emg_rest_v=float(r.uniform(0.05, 0.1)), emg_noise_v=float(r.uniform(0.02, 0.04)),
+            visual_sd=float(r.uniform(0.35, 0.45)), visual_bias=float(r.uniform(-0.12, -0.02)),
+            esf_correct=tuple(float(v) for v in esf_p),
+            vib_correct=tuple(float(min(v, 0.99)) for v in vib_p),
+            give_up_s=float(r.uniform(4.0, 5.0))))
+    return out
+
+
+def _grade_of(frequency_hz: float) -> int:
+    """The grade whose frequency is nearest (log scale) to ``frequency_hz``; 0 when off."""
+    if frequency_hz <= 0.0:
+        return 0
+    lf = math.log(frequency_hz)
+    return 1 + min(range(6), key=lambda k: abs(math.log(_GRADE_FREQUENCIES_HZ[k]) - lf))
+
+
+class EsfWorld:
+    """One grasp's world, stepped at ``step_rate_hz``.
+
+    Parameters
+    ----------
+    profile : EsfProfile
+    seed : sequence of int
+    step_rate_hz, emg_rate_hz : float
+        Physics rate and the EMG envelope's sampling rate (a multiple of it).
+    emg_channels, flexor_channel : int
+        Electrodes, and the one over the flexor that closes the hand.
+    latency_s : float
+        Delay from a stimulation command to what the skin feels (paper: 50 ms).
+    motor_tau_s : float
+        Time constant of a motor's torque following its command.
+    origin_s : float
+        Session time at which the world starts.
+    """
+
+    def __init__(self, profile: EsfProfile, seed: list[int], *, step_rate_hz: float = 50.0,
+                 emg_rate_hz: float = 100.0, emg_channels: int = 6, flexor_channel: int = 0,
+                 latency_s: float = 0.05, motor_tau_s: float = 0.15,
+                 origin_s: float = 0.0) -> None:
+        self.profile = profile
+        self.rng = np.random.default_rng(seed)
+        self.dt = 1.0 / step_rate_hz
+        self.origin_s = self.t = float(origin_s)
+        self._n = 0
+        per = emg_rate_hz / step_rate_hz
+        if abs(per - round(per)) > 1e-9 or per < 1:
+            raise ValueError(f"emg_rate_hz ({emg_rate_hz}) must be a multiple of the step rate "
+                             f"({step_rate_hz})")
+        self._emg_per_step = int(round(per))
+        self._emg_dt = 1.0 / emg_rate_hz
+        self._emg_w = np.full(emg_channels, 0.1)
+        self._emg_w[flexor_channel] = 1.0
+        self._emg_buf: list[np.ndarray] = []
+        self._emg_t: list[np.ndarray] = []
+        self.latency_s = latency_s
+        self.motor_tau_s = motor_tau_s
+        # hand
+        self.q = [OPEN_RAD] * 3
+        self.q_target = [OPEN_RAD] * 3
+        self.tau = [0.0] * 3
+        self.cmd = [0.0] * 3
+        self.mode = "open"               # open | preshape | close
+        self.obj: EsfObject | None = None
+        self.lifted = False
+        self.slipped = False
+        # feedback on the skin (after the latency)
+        self._stim_queue: list[tuple[float, int, float]] = []
+        self.stim_hz = [0.0] * 3
+        self.vib_hz = [0.0] * 3
+        # subject
+        self.cue, self.cue_t, self.condition = "rest", -1e9, "NESF"
+        self.activation = 0.0
+        self._target_act = 0.0
+        self._contract_from: float | None = None
+        self._relax_at: float | None = None
+        self._lift_at: float | None = None
+        p = profile
+        self._eps_visual = float(self.rng.standard_normal())
+        self._felt_esf = self._felt_map(p.esf_correct)
+        self._felt_vib = self._felt_map(p.vib_correct)
+        self._noise = self.rng.standard_normal((4096, emg_channels)) * p.emg_noise_v
+        self._k = 0
+
+    def _felt_map(self, correct: tuple[float, ...]) -> list[int]:
+        """How each true grade (index 1..6) is felt during this grasp; index 0 is off."""
+        out = [0]
+        u = self.rng.random(6)
+        for g in range(1, 7):
+            p = correct[g - 1]
+            if u[g - 1] < p:
+                out.append(g)
+            elif u[g - 1] < p + (1 - p) / 2:
+                out.append(max(1, g - 1))
+            else:
+                out.append(min(6, g + 1))
+        return out
+
+    # -- what devices and the experimenter do --------------------------------------------------
+
+    def show(self, **state: object) -> None:
+        if "cue" in state:
+            self.cue, self.cue_t = str(state["cue"]), self.t
+            if self.cue == "close":
+                self._contract_from = self.t + self.profile.reaction_time_s
+                self._relax_at = None
+            elif self.cue == "lift":
+                self._lift_at = self.t + self.profile.reaction_time_s
+            elif self.cue in ("release", "rest"):
+                self._contract_from = None
+                self._target_act = 0.0
+        if "condition" in state:
+            self.condition = str(state["condition"])
+
+    def hand_object(self, obj: EsfObject | None) -> None:
+        self.obj = obj
+        self.lifted = self.slipped = False
+
+    def preshape(self, grasp_type: str) -> None:
+        self.mode = "preshape"
+        self.q_target = list(PRESHAPE_RAD[grasp_type])
+        self.cmd = [0.0] * 3
+
+    def close(self, torques_nm: list[float]) -> None:
+        self.mode = "close"
+        self.cmd = list(torques_nm)
+
+    def open_hand(self) -> None:
+        self.mode = "open"
+        self.cmd = [0.0] * 3
+        self.q_target = [OPEN_RAD] * 3
+
+    def stimulate(self, channel: int, frequency_hz: float) -> None:
+        self._stim_queue.append((self.t + self.latency_s, channel, frequency_hz))
+
+    def vibrate_motor(self, motor: int, frequency_hz: float) -> None:
+        self.vib_hz[motor] = frequency_hz
+
+    # -- behaviour -----------------------------------------------------------------------------
+
+    def anticipated_force(self) -> float:
+        """The per-motor closing force this grasp's subject anticipates by eye (NESF)."""
+        obj, p = self.obj, self.profile
+        if obj is None:
+            return 0.0
+        sd = p.visual_sd * (1.3 if obj.diameter_mm is None else 1.0)
+        return _BAND_CENTRE[obj.target_grade - 1] * math.exp(p.visual_bias + sd * self._eps_visual)
+
+    def _felt_grade(self) -> int:
+        if self.obj is None:
+            return 0
+        active = [m for m in range(3) if SPLITS[self.obj.grasp_type][m] > 0]
+        if self.condition == "WESF":
+            return max(self._felt_esf[_grade_of(self.stim_hz[m])] for m in active)
+        if self.condition == "WVM":
+            return max(self._felt_vib[_grade_of(self.vib_hz[m])] for m in active)
+        return 0
+
+    def _subject(self) -> None:
+        p, t = self.profile, self.t
+        if self._contract_from is not None and t >= self._contract_from:
+            if self._relax_at is None:
+                self._target_act = p.effort
+                obj = self.obj
+                if obj is None:
+                    self._relax_at = t
+                elif self.condition in ("WESF", "WVM"):
+                    if self._felt_grade() >= obj.target_grade:
+                        self._relax_at = t + p.reaction_time_s
+                elif max(self.cmd) >= self.anticipated_force():
+                    self._relax_at = t
+                if self._relax_at is None and t - self._contract_from > p.give_up_s:
+                    self._relax_at = t
+            if self._relax_at is not None and t >= self._relax_at:
+                self._target_act = 0.0
+                self._contract_from = None
+        self.activation += (self._target_act - self.activation) * min(1.0, self.dt / 0.05)
+        if self._lift_at is not None and t >= self._lift_at:
+            self._lift_at = None
+            if self.obj is not None and not self.lifted:
+                self.lifted = True
+                if not holds(self.obj, self.tau):
+                    self.slipped = True
+
+    def _hand(self) -> None:
+        dt, step = self.dt, MOTOR_SPEED_RAD_S * self.dt
+        k = min(1.0, dt / self.motor_tau_s)
+        holding = self.obj is not None and not self.slipped
+        for m in range(3):
+            if self.mode == "close" and self.cmd[m] > 0.0:
+                contact = self.obj.contact_rad(m) if holding else CLOSED_RAD
+                if self.q[m] < contact - 1e-9:
+                    self.q[m] = min(contact, self.q[m] + step)
+                    self.tau[m] += (0.0 - self.tau[m]) * k
+                elif holding:
+                    self.tau[m] += (self.cmd[m] - self.tau[m]) * k
+                else:
+                    self.tau[m] += (0.0 - self.tau[m]) * k
+            else:
+                target = self.q_target[m] if self.mode != "close" else self.q[m]
+                if self.mode == "close" and self.slipped:
+                    target = self.q[m]
+                d = target - self.q[m]
+                self.q[m] += max(-step, min(step, d))
+                in_contact = holding and self.mode == "close"
+                goal = self.cmd[m] if in_contact else 0.0
+                self.tau[m] += (goal - self.tau[m]) * k
+
+    def advance(self, t_s: float) -> None:
+        while self.origin_s + (self._n + 1) * self.dt <= t_s + 1e-9:
+            self._step()
+
+    def _step(self) -> None:
+        self._n += 1
+        self.t = self.origin_s + self._n * self.dt
+        if self._stim_queue:
+            keep = []
+            for item in self._stim_queue:
+                if item[0] <= self.t + 1e-12:
+                    self.stim_hz[item[1]] = item[2]
+                else:
+                    keep.append(item)
+            self._stim_queue = keep
+        self._subject()
+        self._hand()
+        p = self.profile
+        n = self._emg_per_step
+        level = p.emg_rest_v + self._emg_w * (self.activation * p.emg_gain_v)
+        if self._k + n > len(self._noise):
+            self._k = 0
+        block = np.maximum(level + self._noise[self._k:self._k + n], 0.0)
+        self._k += n
+        self._emg_buf.append(block)
+        self._emg_t.append(self.t - self._emg_dt * np.arange(n - 1, -1, -1))
+
+    # -- sensors -------------------------------------------------------------------------------
+
+    def drain_emg(self) -> tuple[np.ndarray, np.ndarray]:
+        if not self._emg_buf:
+            return np.empty((0, len(self._emg_w))), np.empty(0)
+        data, t = np.concatenate(self._emg_buf), np.concatenate(self._emg_t)
+        self._emg_buf.clear()
+        self._emg_t.clear()
+        return data, t
+
+    def positions(self) -> np.ndarray:
+        return np.array(self.q)
+
+    def torques(self) -> np.ndarray:
+        return np.array(self.tau)

@@ -1,0 +1,320 @@
+"""A simulated motion-pattern world (paper 001, section 4.1): a subject who performs the hand
+motion pattern shown on a display, and six Otto Bock 13E200-like electrodes.
+
+The electrodes sit over the six muscle groups of the paper's Table 2, in this order: thumb
+extensor (extensor pollicis), thumb flexor (flexor pollicis longus), index extensor (extensor
+indicis proprius), index flexor (flexor digitorum superficialis, index), extensor of the other
+three fingers (extensor digitorum communis and extensor digiti quinti proprius), flexor of the
+other three fingers (flexor digitorum superficialis, three fingers). Like the 13E200 they give
+the rectified, smoothed EMG amplitude, 0..5 V, here sampled at 100 Hz.
+
+A pattern's state (thumb, index, others; -1 extended, 1 flexed) activates the extensor or the
+flexor of each moving degree of freedom. The activations reach the channels through a mixing
+matrix (the diagonal plus crosstalk), scaled by each channel's gain. The subject answers the
+``go`` cue after a reaction time that varies from recording to recording, contracts over a
+rise time, holds (more than half of the 5-s recording), releases and relaxes. On top:
+
+* signal-dependent noise (smoothed, relative to the amplitude) and a small noise floor;
+* effort that varies between recordings, and unintended co-activation of the muscles that
+  should stay relaxed, both shrinking with the subject's skill;
+* a learning effect: skill grows over sessions from ``skill0`` towards 1 with time constant
+  ``learning_sessions`` (the display tells the subject the session number);
+* fatigue: amplitude and noise grow with each contraction of the session (the display tells
+  the repetition group; a session starts rested after the half-hour pause);
+* electrode placement: each session's channel gains vary a little (the electrodes are put on
+  again), the same for every recording of that session.
+
+Cohort (:func:`pattern_cohort`): ids starting with ``amp`` are amputees (more crosstalk, and
+the thumb flexor and index extensor signals largely shared, so patterns 2 and 10 mix up, as in
+the paper's section 4.4); the other subjects alternate by their index among the healthy ones
+between a trained profile (testee M: skilled from the first session) and an untrained one
+(testee F: lower skill that improves over the sessions).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import numpy as np
+from scipy import signal
+
+__all__ = ["MUSCLES", "PatternProfile", "pattern_cohort", "PatternWorld", "muscle_activation"]
+
+#: Muscle groups under the six electrodes, in channel order (paper Table 2).
+MUSCLES: tuple[str, ...] = ("thumb_extensor", "thumb_flexor", "index_extensor", "index_flexor",
+                            "others_extensor", "others_flexor")
+_MAX_V = 5.0
+_CHUNK = 64
+
+
+def muscle_activation(state: tuple[int, int, int]) -> np.ndarray:
+    """Which of the six muscles a state (thumb, index, others) contracts: (6,) of 0/1."""
+    a = np.zeros(6)
+    for dof, s in enumerate(state):
+        if s == -1:
+            a[2 * dof] = 1.0
+        elif s == 1:
+            a[2 * dof + 1] = 1.0
+        elif s != 0:
+            raise ValueError(f"state {tuple(state)}: each value must be -1, 0 or 1")
+    return a
+
+
+@dataclass(frozen=True)
+class PatternProfile:
+    """Traits of one simulated subject of the motion-pattern study."""
+
+    subject: str
+    group: str                          # "trained", "untrained" or "amputee"
+    seed: int                           # draws that must agree across attempts (placement)
+    mixing: tuple[tuple[float, ...], ...]   # (6 channels, 6 muscles)
+    gain_v: tuple[float, ...]           # (6,) channel amplitude at full activation (V)
+    rest_v: tuple[float, ...]           # (6,) amplitude of the relaxed muscles (V)
+    effort: float                       # mean contraction level (fraction of the maximum)
+    effort_sd: float                    # relative SD of the level between recordings, skill 1
+    noise: float                        # relative SD of the amplitude within a recording
+    noise_floor_v: float
+    spill: float                        # co-activation of relaxed muscles at skill 0
+    skill0: float                       # skill in the first session (0..1)
+    learning_sessions: float            # time constant of the learning effect (sessions)
+    reaction_time_s: float
+    reaction_sd_s: float
+    rise_s: float
+    hold_s: float
+    fall_s: float
+    fatigue_per_contraction: float      # relative amplitude increase per contraction
+    placement_sd: float                 # relative SD of a channel's gain between sessions
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    def skill(self, session: int) -> float:
+        """Skill in session ``session`` (1-based)."""
+        k = max(0, int(session) - 1)
+        return 1.0 - (1.0 - self.skill0) * math.exp(-k / self.learning_sessions)
+
+
+def _mixing(r: np.random.Generator, crosstalk: tuple[float, float]) -> np.ndarray:
+    m = np.eye(6) * r.uniform(0.9, 1.0, size=6)
+    for c in range(6):
+        for k in range(6):
+            if c != k:   # neighbouring electrodes pick up more
+                near = 1.0 if abs(c - k) == 1 or {c, k} in ({0, 2}, {1, 3}, {2, 4}, {3, 5}) \
+                    else 0.4
+                m[c, k] = near * r.uniform(*crosstalk)
+    return m
+
+
+def pattern_cohort(subjects: list[str], seed: int) -> list[PatternProfile]:
+    """One profile per subject: person ``i``'s draws depend only on ``seed`` and ``i``; the
+    group on whether the id starts with ``amp`` and, for a healthy subject, on how many healthy
+    subjects come before it (even: trained, odd: untrained; see the module notes)."""
+    out = []
+    healthy = 0
+    for i, sid in enumerate(subjects):
+        r = np.random.default_rng([seed, 1001, i])
+        amputee = sid.lower().startswith("amp")
+        if amputee:
+            group = "amputee"
+        else:
+            group = "trained" if healthy % 2 == 0 else "untrained"
+            healthy += 1
+        if group == "amputee":
+            m = _mixing(r, (0.12, 0.28))
+            # thumb bending and index extension: much shared information (section 4.4)
+            share = r.uniform(0.45, 0.47)
+            a, b = m[:, 1].copy(), m[:, 2].copy()
+            m[:, 1] = (1 - share) * a + share * b
+            m[:, 2] = share * a + (1 - share) * b
+            skill0, tau, spill, eff_sd, noise = 0.9, 2.0, 0.25, 0.10, 0.08
+        elif group == "trained":
+            m = _mixing(r, (0.04, 0.12))
+            skill0, tau, spill, eff_sd, noise = 0.95, 1.0, 0.3, 0.06, 0.05
+        else:
+            m = _mixing(r, (0.05, 0.14))
+            skill0, tau, spill, eff_sd, noise = 0.15, 1.4, 0.45, 0.07, 0.06
+        out.append(PatternProfile(
+            subject=sid, group=group, seed=int(r.integers(0, 2**31 - 1)),
+            mixing=tuple(tuple(float(v) for v in row) for row in m),
+            gain_v=tuple(float(v) for v in r.uniform(2.6, 3.6, size=6)),
+            rest_v=tuple(float(v) for v in r.uniform(0.05, 0.12, size=6)),
+            effort=float(r.uniform(0.65, 0.8)), effort_sd=eff_sd, noise=noise,
+            noise_floor_v=0.015, spill=spill, skill0=skill0, learning_sessions=tau,
+            reaction_time_s=float(r.uniform(0.35, 0.55)), reaction_sd_s=0.12,
+            rise_s=float(r.uniform(0.3, 0.45)), hold_s=float(r.uniform(2.8, 3.1)),
+            fall_s=float(r.uniform(0.25, 0.4)),
+            fatigue_per_contraction=float(r.uniform(0.002, 0.004)), placement_sd=0.04))
+    return out
+
+
+def _envelope(s: np.ndarray, on: float, rise: float, hold: float, fall: float) -> np.ndarray:
+    """0 -> 1 (raised cosine over ``rise``) -> 1 for ``hold`` -> 0 (over ``fall``), at times
+    ``s`` since the go cue."""
+    e = np.zeros_like(s)
+    up = (s >= on) & (s < on + rise)
+    e[up] = 0.5 - 0.5 * np.cos(np.pi * (s[up] - on) / rise)
+    e[(s >= on + rise) & (s < on + rise + hold)] = 1.0
+    t_dn = on + rise + hold
+    dn = (s >= t_dn) & (s < t_dn + fall)
+    e[dn] = 0.5 + 0.5 * np.cos(np.pi * (s[dn] - t_dn) / fall)
+    return e
+
+
+class PatternWorld:
+    """One subject's motion-pattern world for one attempt, stepped at ``step_rate_hz``.
+
+    Parameters
+    ----------
+    profile : PatternProfile
+    seed : list of int
+        Seeds this attempt's random generator.
+    step_rate_hz : float
+        Control rate; the electrodes give ``emg_rate_hz / step_rate_hz`` samples per step.
+    origin_s : float
+        Session time at which this world starts.
+    """
+
+    def __init__(self, profile: PatternProfile, seed: list[int], *,
+                 step_rate_hz: float = 100.0, emg_rate_hz: float = 100.0,
+                 origin_s: float = 0.0) -> None:
+        self.profile = profile
+        self.rng = np.random.default_rng(seed)
+        self.origin_s = float(origin_s)
+        self.t = self.origin_s
+        self.emg_rate_hz = float(emg_rate_hz)
+        self._per_step = max(1, int(round(emg_rate_hz / step_rate_hz)))
+        self.dt = 1.0 / step_rate_hz
+        self._n_steps = 0
+        self._n_emitted = 0
+        self._drained = 0
+        self._mix = np.asarray(profile.mixing)
+        self._rest = np.asarray(profile.rest_v)
+        self.session = 1
+        self.group = 1
+        self._contractions = 0
+        self._gain = self._session_gain(1)
+        # the smoothing of the electrodes' amplitude output applies to the noise (5 Hz)
+        self._sos = signal.butter(1, 5.0, fs=emg_rate_hz, output="sos")
+        _, h = signal.sosfreqz(self._sos, worN=1024, fs=emg_rate_hz)
+        self._noise_gain = 1.0 / math.sqrt(float(np.mean(np.abs(h) ** 2)))
+        self._zi = np.zeros((self._sos.shape[0], 2, 12))
+        self._noise = np.empty((0, 12))
+        self._nbase = 1                       # absolute number of the noise buffer's first row
+        self._cache = np.empty((0, 6))        # samples computed ahead under the current plan
+        self._cache_k0: int | None = None
+        self._plan: tuple | None = None       # (go_s, on, rise, hold, fall, level (6,))
+        self._out = np.empty((256, 6))
+        self._out_t = np.empty(256)
+        self._n_out = 0
+
+    # -- what the display and the experimenter do ----------------------------------------------
+
+    def _session_gain(self, session: int) -> np.ndarray:
+        p = self.profile
+        r = np.random.default_rng([p.seed, 77, int(session)])
+        return np.asarray(p.gain_v) * (1.0 + p.placement_sd * r.standard_normal(6))
+
+    def show(self, **state: object) -> None:
+        """The display's state: ``session``, ``group``, ``pattern_state`` and ``cue``
+        (``go`` starts the prompted pattern; anything else relaxes)."""
+        if "session" in state and int(state["session"]) != self.session:  # type: ignore[arg-type]
+            self.session = int(state["session"])  # type: ignore[arg-type]
+            self._gain = self._session_gain(self.session)
+        if "group" in state:
+            self.group = int(state["group"])  # type: ignore[arg-type]
+        self._cache_k0 = None                 # the subject reacts to what is shown from now on
+        if "cue" not in state:
+            return
+        cue = str(state["cue"])
+        pstate = state.get("pattern_state")
+        if cue != "go" or pstate is None:
+            self._plan = None
+            return
+        act = muscle_activation(tuple(int(v) for v in pstate))  # type: ignore[arg-type]
+        if not act.any():          # relaxation: nothing to contract
+            self._plan = None
+            return
+        p, r = self.profile, self.rng
+        skill = p.skill(self.session)
+        on = max(0.1, p.reaction_time_s + p.reaction_sd_s * (1.5 - 0.5 * skill)
+                 * float(r.standard_normal()))
+        rise = p.rise_s * float(r.uniform(0.85, 1.2))
+        fall = p.fall_s * float(r.uniform(0.85, 1.2))
+        hold = p.hold_s * float(r.uniform(0.92, 1.05))
+        hold = min(hold, 4.8 - on - rise - fall)        # relaxed again before the end
+        sd = p.effort_sd * (1.0 + 2.0 * (1.0 - skill))
+        level = act * p.effort * (1.0 + sd * r.standard_normal(6))
+        spill = p.spill * (1.0 - skill) * r.uniform(0.0, 1.0, size=6) * (1.0 - act)
+        n_before = (self.group - 1) * 10 + self._contractions
+        fatigue = 1.0 + p.fatigue_per_contraction * n_before
+        self._contractions += 1
+        level = np.clip(level + spill, 0.0, 1.0) * fatigue
+        self._plan = (self.t, on, rise, max(hold, 0.5), fall, level)
+
+    # -- time ----------------------------------------------------------------------------------
+
+    def advance(self, t_s: float) -> None:
+        n = int(math.floor((t_s - self.origin_s) / self.dt + 1e-9)) - self._n_steps
+        if n > 0:
+            self._emit(n * self._per_step)
+            self._n_steps += n
+            self.t = self.origin_s + self._n_steps * self.dt
+
+    def _noise_rows(self, k0: int, n: int) -> np.ndarray:
+        """Noise of samples ``k0 .. k0 + n - 1`` (1-based absolute sample numbers); the same
+        rows whenever they are asked for again."""
+        if k0 < self._nbase:
+            raise RuntimeError("noise of past samples was already discarded")
+        while k0 + n > self._nbase + len(self._noise):
+            white = self.rng.standard_normal((_CHUNK * 16, 12))
+            c, self._zi = signal.sosfilt(self._sos, white, axis=0, zi=self._zi)
+            drop = k0 - self._nbase
+            self._noise = np.concatenate([self._noise[drop:], c * self._noise_gain])
+            self._nbase = k0
+        i = k0 - self._nbase
+        return self._noise[i:i + n]
+
+    def _compute(self, k0: int, n: int) -> np.ndarray:
+        """Electrode samples ``k0 .. k0 + n - 1`` under the current plan, (n, 6) V."""
+        p = self.profile
+        t = self.origin_s + (k0 + np.arange(n)) / self.emg_rate_hz
+        noise = self._noise_rows(k0, n)
+        if self._plan is None:
+            amp = np.broadcast_to(self._rest, (n, 6))
+        else:
+            go, on, rise, hold, fall, level = self._plan
+            env = _envelope(t - go, on, rise, hold, fall)
+            amp = self._rest + np.outer(env, self._mix @ level) * self._gain
+        fat = 1.0 + 2.0 * p.fatigue_per_contraction * ((self.group - 1) * 10 + self._contractions)
+        v = amp * (1.0 + p.noise * fat * noise[:, :6]) + p.noise_floor_v * noise[:, 6:]
+        return np.clip(v, 0.0, _MAX_V)
+
+    def _emit(self, n: int) -> None:
+        k0 = self._n_emitted + 1
+        if self._cache_k0 is None or not (self._cache_k0 <= k0
+                                          and k0 + n <= self._cache_k0 + len(self._cache)):
+            self._cache = self._compute(k0, max(n, _CHUNK))     # look ahead under this plan
+            self._cache_k0 = k0
+        i = k0 - self._cache_k0
+        v = self._cache[i:i + n]
+        t = self.origin_s + (k0 + np.arange(n)) / self.emg_rate_hz
+        if self._n_out + n > len(self._out):
+            cap = max(2 * len(self._out), self._n_out + n)
+            out, out_t = np.empty((cap, 6)), np.empty(cap)
+            out[:self._n_out], out_t[:self._n_out] = self._out[:self._n_out], \
+                self._out_t[:self._n_out]
+            self._out, self._out_t = out, out_t
+        self._out[self._n_out:self._n_out + n] = v
+        self._out_t[self._n_out:self._n_out + n] = t
+        self._n_out += n
+        self._n_emitted += n
+
+    # -- sensors -------------------------------------------------------------------------------
+
+    def drain_emg(self) -> tuple[np.ndarray, np.ndarray]:
+        """Every electrode sample since the last drain: ``(data (n, 6) V, t_s (n,))``."""
+        n = self._n_out
+        data, t = self._out[:n].copy(), self._out_t[:n].copy()
+        self._n_out = 0
+        return data, t

@@ -1,0 +1,224 @@
+"""Trial kinds of the smart-glove gesture study (paper 003): the ELM training recording and
+the gesture trial that drives a robot gripper.
+
+Training (``gesture-calibration``)
+    Paper 003 trains the ELM offline on labelled recordings of the three gestures and reports
+    a training and a testing accuracy (III: "nearly 94 %" at best). Here each gesture is shown
+    on the screen in turn, ``repetitions`` times; the samples of each hold (after
+    ``settle_s``) are labelled with the gesture's index; a stratified ``test_fraction`` of
+    them is held out; the ELM (``[gesture]``: hidden size, ridge, random_state) is fitted on
+    the rest, behind a standard scaler when ``scaling = "standard"``, and saved with the
+    session as ``gesture:elm``.
+
+Gesture trial (``gesture``)
+    One prompted gesture: the cue, ``settle_s`` to form it, then the ``hold_s`` window whose
+    every sample the ELM classifies; the majority vote (:func:`models.gesture.majority_vote`)
+    is the trial's prediction, which sends the gripper its command
+    (:func:`models.gesture.gripper_command`); then "relax" and ``rest_s``. Streams ``glove``
+    (ADC codes) and ``prediction`` (per-sample label and scores of the hold window); events
+    ``cue`` and ``gripper`` (every command asked for: sent or rate-limited).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from models.elm import ELMClassifier
+from models.gesture import gripper_command, majority_vote
+
+from ..context import TrialContext, TrialFailed
+from ..loop import tick_loop
+from ..schema import GestureCalibrationTrial, GestureTrial
+from .base import TrialKind, TrialOutcome
+
+__all__ = ["GestureCalibrationKind", "GestureKind", "MODEL_NAME", "make_gesture_model"]
+
+MODEL_NAME = "gesture:elm"
+_CHANNELS = ["index", "middle", "fsr"]
+
+
+def make_gesture_model(n_hidden: int, alpha: float, scaling: str, random_state: int) -> Any:
+    """The ELM of the protocol, behind a standard scaler when ``scaling == "standard"``."""
+    elm = ELMClassifier(n_hidden=n_hidden, alpha=alpha, random_state=random_state)
+    if scaling == "none":
+        return elm
+    from sklearn.pipeline import make_pipeline
+    from sklearn.preprocessing import StandardScaler
+
+    return make_pipeline(StandardScaler(), elm)
+
+
+class _Glove:
+    """The glove, the screen and the trial's ``glove`` stream."""
+
+    def __init__(self, ctx: TrialContext, expected_s: float) -> None:
+        spec = ctx.protocol.gesture
+        if spec is None:
+            raise TrialFailed("the protocol has no [gesture] section")
+        self.ctx, self.spec = ctx, spec
+        self.glove = ctx.device(spec.input)
+        role = ctx.protocol.roles[spec.input]
+        self.screen = next((ctx.device(r) for r, s in ctx.protocol.roles.items()
+                            if s.kind == "display"), None)
+        self.stream = ctx.recorder.stream("glove", list(_CHANNELS), "counts", role.rate_hz,
+                                          expected_s=expected_s)
+        self.glove.read()                      # what arrived before the trial is not its data
+
+    def cue(self, cue: str, text: str) -> None:
+        if self.screen is not None:
+            self.screen.show(cue=cue, text=text)
+        self.ctx.recorder.event(self.ctx.clock.now(), "cue", cue, {"text": text})
+
+    def tick(self, _t: float) -> bool:
+        blk = self.glove.read()
+        if len(blk):
+            self.stream.append_block(blk.t_s, blk.data)
+        return False
+
+    def run_for(self, seconds: float) -> None:
+        if seconds > 0:
+            tick_loop(self.ctx, self.tick, max_duration_s=seconds)
+
+    def window(self, t0: float, t1: float) -> np.ndarray:
+        """Samples with ``t0 < t <= t1``, shape (n, 3)."""
+        n = self.stream.n
+        t = self.stream.t[:n]
+        sel = (t > t0 + 1e-9) & (t <= t1 + 1e-9)
+        return self.stream.data[:n][sel]
+
+
+def _scores(model: Any, X: np.ndarray, n_classes: int) -> np.ndarray:
+    s = np.asarray(model.decision_function(X), dtype=float)
+    if s.ndim == 1:                            # two classes: score of class 1 minus class 0
+        s = np.column_stack([-0.5 * s, 0.5 * s])
+    if s.shape[1] != n_classes:
+        raise TrialFailed(f"the gesture model scores {s.shape[1]} classes; the protocol has "
+                          f"{n_classes} gestures")
+    return s
+
+
+class GestureCalibrationKind(TrialKind):
+    """Record each gesture ``repetitions`` times, fit the ELM, save it with the session."""
+
+    name = "gesture-calibration"
+    spec_model = GestureCalibrationTrial
+
+    def run(self) -> TrialOutcome:
+        ctx, s = self.ctx, self.spec
+        gestures = list(ctx.protocol.gesture.gestures)
+        per = s.settle_s + s.record_s + s.rest_s
+        rec = _Glove(ctx, expected_s=per * len(gestures) * s.repetitions + 1)
+        g = rec.spec
+        ctx.prompter.prompt(ctx.clock.now(), "Training recording: the subject makes each "
+                            f"gesture shown ({', '.join(gestures)}), {s.repetitions} times.")
+        rec.cue("instruction", s.instruction)
+        windows: list[tuple[int, float, float]] = []
+        for _rep in range(s.repetitions):
+            for label, gesture in enumerate(gestures):
+                t_cue = ctx.clock.now()
+                rec.cue(f"calibrate:{gesture}", f"Make the {gesture} gesture and hold it.")
+                rec.run_for(s.settle_s + s.record_s)
+                windows.append((label, t_cue + s.settle_s, t_cue + s.settle_s + s.record_s))
+                rec.cue("rest", "Relax.")
+                rec.run_for(s.rest_s)
+        parts = [(rec.window(t0, t1), label) for label, t0, t1 in windows]
+        X = np.concatenate([x for x, _ in parts])
+        y = np.concatenate([np.full(len(x), label) for x, label in parts])
+        missing = [gestures[k] for k in range(len(gestures)) if not np.any(y == k)]
+        if missing:
+            raise TrialFailed(f"the training recording has no samples of {missing}; is the "
+                              "glove sending?")
+        rs = g.random_state if g.random_state is not None else ctx.random_state
+        if s.test_fraction > 0:
+            from sklearn.model_selection import train_test_split
+
+            Xtr, Xte, ytr, yte = train_test_split(X, y, test_size=s.test_fraction,
+                                                  stratify=y, random_state=rs)
+        else:
+            Xtr, ytr, Xte, yte = X, y, X[:0], y[:0]
+        model = make_gesture_model(g.n_hidden, g.alpha, g.scaling, rs).fit(Xtr, ytr)
+        train_acc = float(np.mean(model.predict(Xtr) == ytr))
+        test_acc = float(np.mean(model.predict(Xte) == yte)) if len(yte) else float("nan")
+        per_gesture = {}
+        for k, name in enumerate(gestures):
+            sel = yte == k
+            per_gesture[name] = float(np.mean(model.predict(Xte[sel]) == k)) if sel.any() \
+                else float("nan")
+        params = {"n_hidden": g.n_hidden, "alpha": g.alpha, "scaling": g.scaling,
+                  "random_state": int(rs), "gestures": gestures, "features": _CHANNELS,
+                  "n_train": int(len(ytr)), "n_test": int(len(yte)),
+                  "train_accuracy": train_acc, "test_accuracy": test_acc}
+        ctx.save_model(MODEL_NAME, "elm", params, model)
+        summary = dict(params)
+        summary["test_accuracy_by_gesture"] = per_gesture
+        summary["samples_by_gesture"] = {name: int(np.sum(y == k))
+                                         for k, name in enumerate(gestures)}
+        return TrialOutcome(summary=summary)
+
+
+class GestureKind(TrialKind):
+    """One prompted gesture, classified over the hold window; the result drives the gripper."""
+
+    name = "gesture"
+    spec_model = GestureTrial
+
+    def run(self) -> TrialOutcome:
+        ctx, s = self.ctx, self.spec
+        g = ctx.protocol.gesture
+        gestures = list(g.gestures)
+        gesture = s.gesture or str(ctx.entry.conditions["gesture"])
+        if gesture not in gestures:
+            raise TrialFailed(f"gesture {gesture!r} is not one of the protocol's {gestures}")
+        label = gestures.index(gesture)
+        model = ctx.models.load_model(ctx.entry.subject, MODEL_NAME)
+        gripper = ctx.device(g.output) if g.output else None
+        rec = _Glove(ctx, expected_s=s.settle_s + s.hold_s + s.rest_s + 1)
+        if gripper is not None:
+            gripper.drain_log()                # left over from an attempt that failed
+        if s.handover and gripper is not None:
+            ctx.prompter.prompt(ctx.clock.now(), "Hand-over: put the object in the gripper; "
+                                "the subject will take it.")
+            gripper.command("close", ctx.clock.now())
+        t_cue = ctx.clock.now()
+        rec.cue(f"gesture:{gesture}", f"Make the {gesture} gesture.")
+        rec.run_for(s.settle_s + s.hold_s)
+        t0, t1 = t_cue + s.settle_s, t_cue + s.settle_s + s.hold_s
+        X = rec.window(t0, t1)
+        if len(X) == 0:
+            raise TrialFailed(f"no glove samples in the hold window {t0:.2f} .. {t1:.2f} s")
+        scores = _scores(model, X, len(gestures))
+        per_sample = np.argmax(scores, axis=1)
+        predicted, votes = majority_vote(per_sample, scores, len(gestures))
+        t_hold = rec.stream.t[: rec.stream.n]
+        t_win = t_hold[(t_hold > t0 + 1e-9) & (t_hold <= t1 + 1e-9)]
+        pred = ctx.recorder.stream("prediction", ["label"] + [f"score_{n}" for n in gestures],
+                                   "label", ctx.protocol.roles[g.input].rate_hz,
+                                   expected_s=s.hold_s + 1)
+        pred.append_block(t_win, np.column_stack([per_sample, scores]))
+        name = gestures[predicted]
+        command = gripper_command(name, g.commands, handover=s.handover,
+                                  release_on=g.handover_release_on)
+        t_dec = ctx.clock.now()
+        ctx.recorder.event(t_dec, "decision", name, {"votes": votes.tolist(),
+                                                     "correct": predicted == label})
+        sent = False
+        if gripper is not None and command != "none":
+            sent = gripper.command(command, t_dec)
+        rec.cue("rest", "Relax.")
+        rec.run_for(s.rest_s)
+        if gripper is not None:
+            for t, cmd, status in gripper.drain_log():
+                ctx.recorder.event(t, "gripper", cmd, {"status": status, "gesture": name})
+        res = {"gesture": gesture, "label": label, "repetition": ctx.entry.repetition,
+               "predicted": name, "predicted_label": predicted,
+               "correct": int(predicted == label),
+               "sample_accuracy": float(np.mean(per_sample == label)),
+               "n_samples": int(len(X)), "votes": votes.tolist(),
+               "gripper_command": command, "gripper_sent": int(sent),
+               "handover": int(s.handover), "hold_start_s": t0, "hold_end_s": t1}
+        return TrialOutcome(summary={"gesture": gesture, "predicted": name,
+                                     "correct": bool(predicted == label),
+                                     "gripper_command": command, "gripper_sent": sent},
+                            results=[res])

@@ -1,0 +1,256 @@
+"""Trial kinds of the motion-pattern recognition study (paper 001, sections 3.1 and 4.1).
+
+``motion-pattern-calibration`` records one group of prompted patterns (each shown on the
+display, then ``record_s`` of electrode amplitudes); ``motion-pattern-svm`` fits the SVMs of
+clusterings I and II on the session's training groups and proves them on its proof group,
+writing one result row per (row of the paper's Table 6, pattern).
+
+A recording session is one run of a block (``block#repetition``); its number, counted over the
+whole schedule (1-based), is ``session_index``: the blocks that hold a ``motion-pattern-svm``
+trial, in file order, each contributing its ``repetitions``.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from models.patterns import (DOFS, RELAXATION, fit_pattern_svm, pattern_state, split_recording,
+                             success_ratios)
+
+from ..context import TrialContext, TrialFailed
+from ..loop import tick_loop
+from ..schema import MotionPatternCalibrationTrial, MotionPatternSvmTrial
+from .base import TrialKind, TrialOutcome
+
+__all__ = ["MotionPatternCalibrationKind", "MotionPatternSvmKind", "GROUP_DATA", "SVM_MODEL",
+           "session_index", "session_key", "describe_pattern", "ROWS"]
+
+#: Model-name prefix of a saved group of recordings.
+GROUP_DATA = "motion-pattern-group"
+#: Model-name prefix of a fitted SVM.
+SVM_MODEL = "motion-pattern-svm"
+#: Rows of the paper's Table 6 (and Fig. 6b): label -> (training clustering, proof set).
+ROWS: dict[str, tuple[str, str | None]] = {
+    "(I)": ("I", None), "(II)": ("II", None), "(I,III)": ("I", "III"),
+    "(II,III)": ("II", "III"), "(I,IV)": ("I", "IV"), "(II,IV)": ("II", "IV")}
+_STATE_WORDS = {0: "relaxed", -1: "extended", 1: "flexed"}
+
+
+def describe_pattern(number: int) -> str:
+    """E.g. ``'pattern 19: thumb extended, index relaxed, others flexed'``."""
+    state = pattern_state(number)
+    return f"pattern {number}: " + ", ".join(f"{d} {_STATE_WORDS[v]}" for d, v in zip(DOFS, state))
+
+
+def session_key(ctx: TrialContext) -> str:
+    """The recording session of this trial: ``'<block>#<repetition>'``."""
+    return f"{ctx.entry.block}#{ctx.entry.repetition}"
+
+
+def session_index(ctx: TrialContext) -> int:
+    """1-based number of this trial's recording session over the schedule (module notes)."""
+    n = 0
+    for b in ctx.protocol.blocks:
+        has_svm = any(t.kind == "motion-pattern-svm" for t in b.trials)
+        if b.id == ctx.entry.block:
+            return n + ctx.entry.repetition
+        if has_svm:
+            n += b.repetitions
+    raise TrialFailed(f"block {ctx.entry.block!r} is not in the protocol")
+
+
+def _roles(ctx: TrialContext) -> tuple[str, str]:
+    p = ctx.protocol
+    emg = next((r for r, s in p.roles.items() if s.kind == "emg"), None)
+    screen = next((r for r, s in p.roles.items() if s.kind == "display"), None)
+    if emg is None or screen is None:
+        raise TrialFailed(f"protocol '{p.protocol.id}': a {ctx.entry.kind} trial needs an 'emg' "
+                          "role and a 'display' role")
+    return emg, screen
+
+
+class MotionPatternCalibrationKind(TrialKind):
+    """Record one group: each pattern shown for ``prepare_s``, then ``record_s`` recorded.
+
+    The recordings (electrode amplitudes, float32, ``(n_samples, n_channels)`` per pattern)
+    are saved with the session as ``motion-pattern-group:<block>#<rep>:<group>``. The trial
+    fails when a recording has fewer than 90 % of its expected samples.
+    """
+
+    name = "motion-pattern-calibration"
+    spec_model = MotionPatternCalibrationTrial
+
+    def run(self) -> TrialOutcome:
+        ctx, s = self.ctx, self.spec
+        emg_role, screen_role = _roles(ctx)
+        emg, screen = ctx.device(emg_role), ctx.device(screen_role)
+        group = s.group if s.group is not None else ctx.entry.conditions.get("group")
+        if group is None:
+            raise TrialFailed("a motion-pattern-calibration trial needs a group, as its 'group' "
+                              "key or as a block factor 'group'")
+        group = int(group)
+        index, key = session_index(ctx), session_key(ctx)
+        spec = ctx.protocol.roles[emg_role]
+        expected = int(round(s.record_s * spec.rate_hz))
+        r_emg = ctx.emg_stream(emg_role, expected_s=len(s.patterns) * s.record_s + 1)
+        r_prompt = ctx.recorder.stream("prompt", ["pattern"], "number",
+                                       ctx.control_rate_hz,
+                                       expected_s=len(s.patterns) * s.record_s + 1)
+        screen.show(cue="rest", text=s.instruction, session=index, group=group)
+        recordings: dict[int, np.ndarray] = {}
+        onsets: dict[int, float] = {}
+        for pat in s.patterns:
+            state = pattern_state(pat)
+            screen.show(cue="prepare", pattern=pat, pattern_state=list(state),
+                        text=describe_pattern(pat), session=index, group=group)
+            ctx.recorder.event(ctx.clock.now(), "prompt", describe_pattern(pat),
+                               {"pattern": pat, "group": group, "session_index": index})
+            if s.prepare_s > 0:
+                ctx.clock.advance(s.prepare_s)
+            ctx.rig.sync(ctx.clock.now())
+            emg.read()                                   # what came before the go cue
+            onsets[pat] = ctx.clock.now()
+            screen.show(cue="go", pattern=pat, pattern_state=list(state))
+            blocks: list[np.ndarray] = []
+
+            def on_tick(t: float, pat: int = pat, blocks: list = blocks) -> bool:
+                blk = emg.read()
+                if len(blk.t_s):
+                    r_emg.append_block(blk.t_s, blk.data)
+                    blocks.append(blk.data)
+                r_prompt.append_row(t, (pat,))
+                return False
+
+            tick_loop(ctx, on_tick, max_duration_s=s.record_s)
+            screen.show(cue="rest", pattern=None, pattern_state=None)
+            x = (np.concatenate(blocks) if blocks else np.empty((0, spec.channels)))
+            if len(x) < 0.9 * expected:
+                raise TrialFailed(f"pattern {pat}: recorded {len(x)} samples, expected "
+                                  f"{expected} ({s.record_s:g} s at {spec.rate_hz:g} Hz)")
+            recordings[pat] = x.astype(np.float32)
+        channels = spec.channel_labels or [f"ch{i}" for i in range(spec.channels)]
+        data = {"session_key": key, "session_index": index, "group": group,
+                "channels": channels, "rate_hz": float(spec.rate_hz),
+                "onsets_s": onsets, "recordings": recordings}
+        ctx.save_model(f"{GROUP_DATA}:{key}:{group}", "motion-pattern-recordings",
+                       {"session_index": index, "group": group, "patterns": list(s.patterns),
+                        "n_samples": {str(p): int(len(x)) for p, x in recordings.items()}},
+                       data)
+        return TrialOutcome(summary={
+            "session_index": index, "session_key": key, "group": group,
+            "patterns": list(s.patterns),
+            "n_samples": {str(p): int(len(x)) for p, x in recordings.items()},
+            "peak_v": {str(p): float(x.max()) for p, x in recordings.items()}})
+
+
+class _Sets:
+    """The data sets of a session's recordings, stacked per clustering."""
+
+    def __init__(self, groups: dict[int, dict[str, Any]], threshold_v: float, L: int) -> None:
+        self.groups = groups
+        self.split = {(g, p): split_recording(x, threshold_v, L)
+                      for g, d in groups.items() for p, x in d["recordings"].items()}
+
+    def stack(self, clustering: str, groups: list[int]) -> tuple[np.ndarray, np.ndarray,
+                                                                 np.ndarray]:
+        X, y, G = [], [], []
+        for g in groups:
+            for p, x in self.groups[g]["recordings"].items():
+                d = self.split[(g, p)]
+                if clustering == "II" and p == RELAXATION:
+                    idx = np.arange(len(x))             # Raw data stands in for relaxation
+                elif clustering in ("I", "III"):
+                    idx = d.threshold
+                elif clustering == "II":
+                    idx = d.steady
+                else:                                    # "IV"
+                    idx = d.transient
+                if clustering in ("I", "III", "IV") and p == RELAXATION:
+                    continue                             # relaxation has no Threshold data
+                if len(idx):
+                    X.append(np.asarray(x, dtype=float)[idx])
+                    y.append(np.full(len(idx), p))
+                    G.append(np.full(len(idx), g))
+        if not X:
+            return np.empty((0, 0)), np.empty(0, dtype=int), np.empty(0, dtype=int)
+        return np.concatenate(X), np.concatenate(y), np.concatenate(G)
+
+
+class MotionPatternSvmKind(TrialKind):
+    """Fit and prove the SVMs of one recording session (module notes; PROTOCOLS.md 6b).
+
+    Result rows, one per (row, pattern): ``session_index, session_key, row`` ((I), (II),
+    (I,III), (II,III), (I,IV), (II,IV)), ``training`` (I or II), ``proof`` (III, IV or empty
+    for the training ratios), ``dataset`` (the data set the ratio is measured on:
+    threshold, steady, raw for the relaxation of (II), or transient), ``pattern``,
+    ``success_ratio`` (fraction of the pattern's samples classified as that pattern),
+    ``n_samples``, ``n_correct``, ``C``, ``gamma`` (V^-2) and ``cv_accuracy`` of that
+    clustering's grid search. The two SVMs are saved as
+    ``motion-pattern-svm:<block>#<rep>:I`` and ``...:II``.
+    """
+
+    name = "motion-pattern-svm"
+    spec_model = MotionPatternSvmTrial
+
+    def _groups(self, key: str) -> dict[int, dict[str, Any]]:
+        ctx, s = self.ctx, self.spec
+        found: dict[int, dict[str, Any]] = {}
+        for d in ctx.models.load_models(ctx.entry.subject, f"{GROUP_DATA}:{key}:"):
+            found[int(d["group"])] = d                   # a later recording replaces one
+        need = [*s.train_groups, s.proof_group]
+        missing = [g for g in need if g not in found]
+        if missing:
+            raise TrialFailed(f"session {key}: no recordings of group(s) {missing} for subject "
+                              f"{ctx.entry.subject!r} (found {sorted(found)}); the "
+                              "motion-pattern-calibration trials must run first")
+        return {g: found[g] for g in need}
+
+    def run(self) -> TrialOutcome:
+        ctx, s = self.ctx, self.spec
+        key, index = session_key(ctx), session_index(ctx)
+        sets = _Sets(self._groups(key), s.threshold_v, s.transient_samples)
+        train = list(s.train_groups)
+        results: list[dict[str, Any]] = []
+        summary: dict[str, Any] = {"session_index": index, "session_key": key,
+                                   "train_groups": train, "proof_group": s.proof_group}
+        for clustering in ("I", "II"):
+            X, y, G = sets.stack(clustering, train)
+            if len(np.unique(y)) < 2:
+                raise TrialFailed(f"session {key}: clustering {clustering} has "
+                                  f"{len(np.unique(y))} pattern(s) with data; no recording "
+                                  f"crossed the {s.threshold_v:g} V threshold")
+            svm, info = fit_pattern_svm(X, y, G, c_exponents=s.c_exponents,
+                                        gamma_exponents=s.gamma_exponents,
+                                        search_max_samples=s.search_max_samples,
+                                        fit_max_samples=s.fit_max_samples)
+            ctx.save_model(f"{SVM_MODEL}:{key}:{clustering}", "svm-rbf-ovo",
+                           {**info, "session_index": index, "clustering": clustering}, svm)
+            summary[clustering] = info
+            evaluations = [(None, X, y)]
+            for proof in ("III", "IV"):
+                Xp, yp, _ = sets.stack(proof, [s.proof_group])
+                evaluations.append((proof, Xp, yp))
+            for proof, Xe, ye in evaluations:
+                label = f"({clustering})" if proof is None else f"({clustering},{proof})"
+                pred = svm.predict(Xe) if len(ye) else np.empty(0)
+                for r in success_ratios(ye, pred):
+                    if proof == "IV":
+                        dataset = "transient"
+                    elif proof == "III" or clustering == "I":
+                        dataset = "threshold"
+                    else:
+                        dataset = "raw" if r["pattern"] == RELAXATION else "steady"
+                    results.append({
+                        "session_index": index, "session_key": key, "row": label,
+                        "training": clustering, "proof": proof or "", "dataset": dataset,
+                        "pattern": r["pattern"], "success_ratio": r["success_ratio"],
+                        "n_samples": r["n_samples"], "n_correct": r["n_correct"],
+                        "C": info["C"], "gamma": info["gamma"],
+                        "cv_accuracy": info["cv_accuracy"]})
+        for label in ("(I,III)", "(II,III)"):
+            rows = [r for r in results if r["row"] == label]
+            n = sum(r["n_samples"] for r in rows)
+            summary[f"proof_{label}"] = (sum(r["n_correct"] for r in rows) / n) if n else None
+        return TrialOutcome(summary=summary, results=results)

@@ -1,0 +1,107 @@
+"""Real drivers for a session's bindings.
+
+:func:`build_device` turns one ``[devices]`` binding into the role device the protocol asks
+for. The roles of one Myo armband (EMG, IMU and its vibration motor) share a single
+connection: bindings naming the same armband (``address`` or ``name``) get role views of one
+:class:`devices.myo_ble.MyoArmband`.
+
+The safety limits of a binding are built here from the session script (never from the
+protocol) and handed to the driver, whose base class applies them to every command.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+from devices.base import Device, DeviceError
+
+__all__ = ["DriverFactory", "build_device", "BLE_BACKENDS"]
+
+#: bleak backends for the Myo driver: ``{"client": cls, "scanner": cls}``. Empty means the
+#: platform's own (BlueZ, CoreBluetooth, WinRT); the test suite installs a simulated armband.
+BLE_BACKENDS: dict[str, type] = {}
+
+
+class DriverFactory:
+    """Builds the real devices of one session, sharing connections where the hardware does."""
+
+    def __init__(self, clock: Callable[[], float]) -> None:
+        self.clock = clock
+        self._armbands: dict[tuple[str | None, str | None], Any] = {}
+
+    def build(self, role: str, spec: Any, binding: Any, limits: Any) -> Device:
+        """The device for ``role`` (protocol role ``spec``) bound by ``binding``."""
+        if binding.driver == "myo":
+            return self._myo_role(role, spec, binding, limits)
+        return _serial_device(role, spec, binding, limits, self.clock)
+
+    def _myo_role(self, role: str, spec: Any, binding: Any, limits: Any) -> Device:
+        from devices.myo_ble import MyoArmband
+
+        key = (binding.address, binding.name)
+        arm = self._armbands.get(key)
+        if arm is None:
+            arm = MyoArmband(self.clock, name=binding.name, address=binding.address,
+                             role=f"myo:{binding.address or binding.name or 'any'}",
+                             emg_mode=binding.emg_mode, scan_timeout_s=binding.scan_timeout_s,
+                             connect_timeout_s=binding.connect_timeout_s,
+                             client_backend=BLE_BACKENDS.get("client"),
+                             scanner_backend=BLE_BACKENDS.get("scanner"))
+            self._armbands[key] = arm
+        if spec.kind == "emg":
+            view = arm.emg
+            if spec.channels != 8 or spec.rate_hz != 200:
+                raise DeviceError(f"devices.{role}: the Myo streams 8 EMG channels at 200 Hz; "
+                                  f"protocol role '{role}' asks for {spec.channels} channels at "
+                                  f"{spec.rate_hz:g} Hz")
+        elif spec.kind == "imu":
+            view = arm.imu
+        else:
+            view = arm.vibration
+            if limits is not None:
+                view.limits = limits
+        view.role = role
+        return view
+
+
+def build_device(role: str, spec: Any, binding: Any, limits: Any,
+                 clock: Callable[[], float]) -> Device:
+    """One real device (see :class:`DriverFactory` for sharing an armband between roles)."""
+    return DriverFactory(clock).build(role, spec, binding, limits)
+
+
+def _serial_device(role: str, spec: Any, binding: Any, limits: Any,
+                   clock: Callable[[], float]) -> Device:
+    """A serial driver of :mod:`devices.serial` for ``role``, configured from the protocol's
+    role (channels, fingers, rates) and the binding (port, link, limits, safe state)."""
+    from devices.safety import VibrationLimits
+    from devices.serial import DRIVERS
+
+    cls = DRIVERS[binding.driver]
+    kw: dict[str, Any] = {"role": role, "clock": clock, "baudrate": binding.baudrate,
+                          "reply_timeout_s": binding.timeout_s}
+    kind = spec.kind
+    if limits is not None:
+        kw["limits"] = limits
+    if kind == "glove":
+        kw["fingers"] = list(spec.fingers)
+    elif kind == "smart-glove":
+        kw["rate_hz"] = spec.rate_hz
+    elif kind == "stimulator":
+        kw.update(channels=list(spec.channels), current_ma=spec.current_ma,
+                  voltage_v=spec.voltage_v)
+    elif kind == "vibrotactile":
+        # the protocol's cue period may only make the on-time cap stricter
+        cap = limits if limits is not None else VibrationLimits()
+        kw["limits"] = VibrationLimits(min(cap.max_on_s, spec.period_s))
+    elif kind == "hand":
+        kw["n_joints"] = len(spec.fingers) * spec.joints_per_finger
+        if spec.force_sensors:
+            axes = ("x", "y", "z") if spec.force_axes == 3 else ("z",)
+            kw["force_channels"] = [f"{f}_{a}" for f in spec.force_sensors for a in axes]
+    elif kind == "prosthetic-hand":
+        kw["motors"] = list(spec.motors)
+    if kind in ("hand", "prosthetic-hand"):
+        kw["safe"] = binding.safe or "hold"
+    return cls(binding.port, **kw)

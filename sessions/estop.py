@@ -1,0 +1,82 @@
+"""The emergency stop: Ctrl-C (SIGINT) or the console key.
+
+On the first stop the handler, which runs in the main thread between two bytecodes, puts every
+actuator in its safe state at once; inside a trial's tick loop the loop then ends the trial at
+its next tick (:class:`protocols.context.EmergencyStopped`), elsewhere (a rest, a prompt) the
+handler raises it directly. The runner marks the attempt as aborted, keeps everything it
+recorded and asks the experimenter what to do (retry, skip, stop). A second Ctrl-C before that
+question is answered stops the run at once.
+"""
+
+from __future__ import annotations
+
+import _thread
+import signal
+import threading
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+
+from protocols.context import EmergencyStopped
+
+__all__ = ["EmergencyStop"]
+
+
+class EmergencyStop:
+    """One session's emergency stop.
+
+    Parameters
+    ----------
+    safe_state : callable
+        Puts every actuator in its safe state (``SessionRig.safe_state``).
+    """
+
+    def __init__(self, safe_state: Callable[[], None]) -> None:
+        self._safe_state = safe_state
+        self._event = threading.Event()
+        self._pending_source: str | None = None
+        self.source: str | None = None
+        #: True while a tick loop runs (it ends the trial itself at the next tick)
+        self.in_loop = False
+
+    def is_set(self) -> bool:
+        return self._event.is_set()
+
+    def clear(self) -> None:
+        """Re-arm after the experimenter has decided what to do."""
+        self._event.clear()
+        self.source = None
+
+    def trigger(self, source: str) -> bool:
+        """Stop now: actuators safe, flag set. Returns False if it was already set."""
+        if self._event.is_set():
+            return False
+        self.source = source
+        self._event.set()
+        self._safe_state()
+        return True
+
+    def request(self, source: str) -> None:
+        """Ask for a stop from another thread (the console key): the main thread handles it
+        as it would a Ctrl-C."""
+        self._pending_source = source
+        _thread.interrupt_main(signal.SIGINT)
+
+    def _handler(self, signum: int, frame: object) -> None:
+        source, self._pending_source = self._pending_source or "SIGINT", None
+        if not self.trigger(source):
+            raise KeyboardInterrupt          # a second stop: end the run now
+        if not self.in_loop:
+            raise EmergencyStopped(source)
+
+    @contextmanager
+    def armed(self) -> Iterator["EmergencyStop"]:
+        """Install the SIGINT handler for the duration (main thread only; elsewhere Python's
+        default Ctrl-C behaviour is kept)."""
+        if threading.current_thread() is not threading.main_thread():
+            yield self
+            return
+        previous = signal.signal(signal.SIGINT, self._handler)
+        try:
+            yield self
+        finally:
+            signal.signal(signal.SIGINT, previous)

@@ -1,0 +1,108 @@
+"""The ELM on simulated smart-glove data, the hold-window vote and the gripper mapping."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from devices.sim.smart_glove import GESTURES, SmartGloveWorld, smart_glove_cohort
+from devices.smart_glove import parse_line
+from models.gesture import gripper_command, majority_vote
+from protocols.kinds.gesture import make_gesture_model
+
+SEED = 20220801
+
+
+def _record(world: SmartGloveWorld, mode: str, reps: int, settle_s: float = 1.5,
+            hold_s: float = 3.0) -> tuple[np.ndarray, np.ndarray]:
+    """Cue each gesture ``reps`` times; the samples of each hold, labelled."""
+    X, y = [], []
+    for _ in range(reps):
+        for label, g in enumerate(GESTURES):
+            world.drain_bytes()
+            world.show(cue=f"{mode}:{g}")
+            world.advance(world.t + settle_s)
+            world.drain_bytes()
+            world.advance(world.t + hold_s)
+            codes = [parse_line(x)[2:] for x in world.drain_bytes().split(b"\r\n")[:-1]]
+            X += codes
+            y += [label] * len(codes)
+            world.show(cue="rest")
+            world.advance(world.t + 1.0)
+    return np.asarray(X, dtype=float), np.asarray(y)
+
+
+@pytest.fixture(scope="module")
+def fitted() -> tuple:
+    profile = smart_glove_cohort(["S01", "S02"], SEED)[1]
+    train = SmartGloveWorld(profile, [SEED, 1, 0], rate_hz=50.0)
+    X, y = _record(train, "calibrate", reps=5)
+    model = make_gesture_model(20, 0.0, "standard", 3).fit(X, y)
+    return profile, model, X, y
+
+
+def test_elm_learns_the_training_gestures(fitted: tuple) -> None:
+    profile, model, X, y = fitted
+    assert X.shape == (5 * 3 * 150, 3)
+    assert np.mean(model.predict(X) == y) > 0.97
+    assert model[-1].input_weights_.shape == (3, 20)
+    assert np.abs(model[-1].input_weights_).max() <= 1.0
+
+
+def test_naturally_relaxed_hands_are_the_hardest(fitted: tuple) -> None:
+    profile, model, _, _ = fitted
+    acc = {}
+    for attempt in range(1, 25):          # a fresh hand per trial, as in a session
+        world = SmartGloveWorld(profile, [SEED, 1, attempt], rate_hz=50.0)
+        X, y = _record(world, "gesture", reps=1, hold_s=2.0)
+        for label, g in enumerate(GESTURES):
+            acc.setdefault(g, []).append(np.mean(model.predict(X[y == label]) == label))
+    mean = {g: float(np.mean(v)) for g, v in acc.items()}
+    assert mean["pinch"] > 0.97
+    assert mean["relaxed"] < mean["fist"] and mean["relaxed"] < mean["pinch"]
+    assert mean["relaxed"] < 0.95
+
+
+def test_the_same_random_state_gives_the_same_model(fitted: tuple) -> None:
+    _, model, X, y = fitted
+    again = make_gesture_model(20, 0.0, "standard", 3).fit(X, y)
+    np.testing.assert_array_equal(again[-1].input_weights_, model[-1].input_weights_)
+    other = make_gesture_model(20, 0.0, "none", 4).fit(X, y)
+    assert not hasattr(other, "steps")
+    assert not np.array_equal(other.input_weights_, model[-1].input_weights_)
+
+
+def test_majority_vote() -> None:
+    scores = np.zeros((5, 3))
+    label, votes = majority_vote(np.array([0, 1, 1, 2, 1]), scores, 3)
+    assert label == 1 and votes.tolist() == [1, 3, 1]
+    scores[:, 2] = 10.0            # scores only break ties: three votes beat any score
+    assert majority_vote(np.array([0, 1, 1, 2, 1]), scores, 3)[0] == 1
+
+
+def test_majority_vote_tie_goes_to_the_larger_score() -> None:
+    scores = np.array([[0.9, 0.1], [0.1, 0.6], [0.8, 0.2], [0.3, 0.7]])
+    # two votes each; summed scores 2.1 (label 0) against 1.6 (label 1)
+    assert majority_vote(np.array([0, 1, 0, 1]), scores, 2)[0] == 0
+    scores[:, 1] += 1.0
+    assert majority_vote(np.array([0, 1, 0, 1]), scores, 2)[0] == 1
+
+
+@pytest.mark.parametrize("labels, scores, match", [
+    (np.array([], dtype=int), np.zeros((0, 3)), "non-empty 1-D array"),
+    (np.array([0, 3]), np.zeros((2, 3)), r"labels must lie in 0 \.\. 2; got 0 \.\. 3"),
+    (np.array([0, 1]), np.zeros((2, 2)), r"scores must have shape \(2, 3\); got \(2, 2\)"),
+])
+def test_majority_vote_errors(labels: np.ndarray, scores: np.ndarray, match: str) -> None:
+    with pytest.raises(ValueError, match=match):
+        majority_vote(labels, scores, 3)
+
+
+@pytest.mark.parametrize("gesture, handover, command", [
+    ("relaxed", False, "open"), ("pinch", False, "close"), ("fist", False, "none"),
+    ("pinch", True, "release"), ("relaxed", True, "none"), ("fist", True, "none"),
+    ("wave", False, "none"),
+])
+def test_gripper_command(gesture: str, handover: bool, command: str) -> None:
+    commands = {"relaxed": "open", "fist": "none", "pinch": "close"}
+    assert gripper_command(gesture, commands, handover=handover, release_on="pinch") == command

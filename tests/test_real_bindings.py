@@ -1,0 +1,410 @@
+"""Real device bindings in session scripts: validation, limits from the session script, and a
+Myo armband (simulated over bleak's own client with a fake radio) dropping out in the middle of
+a trial: the input watchdog makes the actuators safe and fails the trial, nothing recorded is
+lost, and after the armband reconnects the session carries on and completes."""
+
+from __future__ import annotations
+
+import re
+import textwrap
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from devices.safety import GloveLimits
+from protocols.errors import ProtocolError
+from sessions import drivers
+from sessions.prompts import AutoPrompter
+from sessions.rig import SessionRig
+from sessions.runner import run_session
+from sessions.schema import load_session
+from sessions.store import StoreReader
+
+from .fakes.fake_myo import FakeAir, FakeMyo
+from .short_session import ROOT
+
+ADDRESS = "D4:0A:1E:00:00:01"
+
+PROTOCOL = """
+[protocol]
+id = "armband-recording"
+title = "Prompted recording with a Myo armband"
+version = "1"
+control_rate_hz = 50
+
+[roles.emg]
+kind = "emg"
+channels = 8
+rate_hz = 200
+units = "int8"
+
+[roles.imu]
+kind = "imu"
+rate_hz = 50
+
+[roles.screen]
+kind = "display"
+
+[signal.emg]
+steps = [{ kind = "mav", window_samples = 40 }]
+
+[decoders.nmf]
+kind = "supervised-nmf"
+
+[[blocks]]
+id = "recording"
+repetitions = 2
+[[blocks.trials]]
+kind = "screen-guided-calibration"
+repetitions = 1
+ramp_s = 0.25
+hold_s = 0.5
+rest_s = 0.25
+fit = false
+"""
+
+
+def _session(folder: Path, devices: str, *, simulated: bool = False, extra: str = "") -> Path:
+    (folder / "protocol.toml").write_text(PROTOCOL)
+    path = folder / "session.toml"
+    path.write_text(textwrap.dedent(f"""\
+        [session]
+        id = "armband-check"
+        study = "armband-recording"
+        protocol = "protocol.toml"
+        experimenter = "auto"
+
+        [subjects]
+        ids = ["P01"]
+        simulated = {str(simulated).lower()}
+
+        [devices]
+        """) + textwrap.dedent(devices) + extra)
+    return path
+
+
+def test_a_real_armband_binding_validates_and_shares_one_connection(tmp_path: Path) -> None:
+    path = _session(tmp_path, f"""\
+        emg = {{ driver = "myo", address = "{ADDRESS}" }}
+        imu = {{ driver = "myo", address = "{ADDRESS}", silence_s = 0.4 }}
+        screen = {{ driver = "simulated" }}
+        """)
+    loaded = load_session(path)
+    assert not loaded.all_simulated
+    air = FakeAir(FakeMyo(ADDRESS))
+    drivers.BLE_BACKENDS.update(client=air.client_backend, scanner=air.scanner_backend)
+    try:
+        rig = SessionRig(loaded.protocol.model, dict(loaded.model.devices), 0,
+                         safety=loaded.model.safety, real_subjects=True)
+    finally:
+        drivers.BLE_BACKENDS.clear()
+    emg, imu = rig.devices["emg"], rig.devices["imu"]
+    assert emg.armband is imu.armband            # one armband, one BLE connection
+    assert (emg.role, imu.role) == ("emg", "imu")
+    assert rig.watched["emg"][1] == pytest.approx(0.25)   # 5 periods of 200 Hz -> 0.25 s floor
+    assert rig.watched["imu"][1] == pytest.approx(0.4)
+    assert "screen" not in rig.watched
+
+
+@pytest.mark.parametrize("devices, expected", [
+    (f'emg = {{ driver = "myo", address = "{ADDRESS}", port = "/dev/ttyUSB0" }}\n'
+     f'imu = {{ driver = "myo" }}\nscreen = {{ driver = "simulated" }}\n',
+     r"devices\.emg\.port: unknown key 'port'"),
+    ('emg = { driver = "soft-glove", port = "/dev/ttyUSB0" }\nimu = { driver = "myo" }\n'
+     'screen = { driver = "simulated" }\n',
+     r"devices\.emg\.driver: driver 'soft-glove' cannot be a 'emg' role .* use 'simulated', "
+     r"'myo'"),
+    ('emg = { driver = "myoo" }\nimu = { driver = "myo" }\nscreen = { driver = "simulated" }\n',
+     r"devices\.emg\.driver: unknown driver 'myoo'.*Did you mean 'myo'\?"),
+    ('emg = { driver = "simulated" }\nimu = { driver = "myo" }\nscreen = { driver = "simulated" }\n',
+     r"devices\.emg: a simulated 'emg' input records a simulated person, but "
+     r"subjects\.simulated is false"),
+    ('emg = { driver = "myo", limits = { max_on_s = 1 } }\nimu = { driver = "myo" }\n'
+     'screen = { driver = "simulated" }\n',
+     r"devices\.emg\.limits: a 'emg' role has no safety limits to set; got \['max_on_s'\]"),
+    ('emg = { driver = "myo", safe = "hold" }\nimu = { driver = "myo" }\n'
+     'screen = { driver = "simulated" }\n',
+     r"devices\.emg\.safe: only hands and grippers have a choice of safe state"),
+])
+def test_bad_bindings_name_the_role_and_the_field(tmp_path: Path, devices: str,
+                                                 expected: str) -> None:
+    path = _session(tmp_path, devices)
+    with pytest.raises(ProtocolError, match=expected):
+        load_session(path)
+
+
+def test_limits_come_from_the_session_script_and_cannot_be_loosened_by_a_protocol(
+        tmp_path: Path) -> None:
+    protocol = ROOT / "protocols" / "library" / "aan-grasp.toml"
+    path = tmp_path / "s.toml"
+    base = textwrap.dedent(f"""\
+        [session]
+        id = "limits"
+        study = "aan-grasp"
+        protocol = "{protocol}"
+        [subjects]
+        ids = ["sim-01"]
+        simulated = true
+        [devices]
+        emg = {{ driver = "simulated" }}
+        screen = {{ driver = "simulated" }}
+        """)
+    path.write_text(base + 'glove = { driver = "simulated", limits = { max_finger_force_n = 4 } }\n')
+    loaded = load_session(path)
+    rig = SessionRig(loaded.protocol.model, dict(loaded.model.devices), 0)
+    glove = rig.devices["glove"]
+    assert glove.limits == GloveLimits(max_finger_force_n=4.0)
+    assert glove.command_forces([30.0, 2.0, float("nan")]) == [4.0, 2.0, 0.0]
+    path.write_text(base + 'glove = { driver = "simulated", limits = { max_finger_force = 4 } }\n')
+    with pytest.raises(ProtocolError, match=r"devices\.glove\.limits: unknown limit "
+                                            r"'max_finger_force'.*Did you mean 'max_finger_force_n'"):
+        load_session(path)
+
+
+def test_schedule_in_the_session_script_shortens_named_blocks(tmp_path: Path) -> None:
+    protocol = ROOT / "protocols" / "library" / "target-acquisition.toml"
+    path = tmp_path / "s.toml"
+    head = textwrap.dedent(f"""\
+        [session]
+        id = "short"
+        study = "target-acquisition"
+        protocol = "{protocol}"
+        [subjects]
+        ids = ["sim-01"]
+        simulated = true
+        [devices]
+        emg = {{ driver = "simulated" }}
+        imu = {{ driver = "simulated" }}
+        screen = {{ driver = "simulated" }}
+        """)
+    path.write_text(head + '[schedule]\nrepetitions = { target-acquisition = 2 }\n'
+                    'note = "two of each cell"\n')
+    loaded = load_session(path)
+    blocks = {b.id: b for b in loaded.protocol.model.blocks}
+    assert blocks["target-acquisition"].repetitions == 2
+    assert blocks["training"].repetitions == 1
+    path.write_text(head + '[schedule]\nrepetitions = { target-aquisition = 2 }\n')
+    with pytest.raises(ProtocolError, match=r"schedule\.repetitions\.target-aquisition: protocol "
+                                            r"'target-acquisition' has no block.*Did you mean"):
+        load_session(path)
+
+
+class _Spy(AutoPrompter):
+    def __init__(self, rig):
+        super().__init__(rig)
+        self.failures: list[str] = []
+
+    def decide_after_failure(self, t_s, entry, reason, attempts, max_attempts):
+        self.failures.append(reason)
+        return super().decide_after_failure(t_s, entry, reason, attempts, max_attempts)
+
+
+def test_armband_dropping_mid_trial_fails_the_trial_safely_and_the_session_continues(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    path = _session(tmp_path, f"""\
+        emg = {{ driver = "myo", address = "{ADDRESS}", connect_timeout_s = 5 }}
+        imu = {{ driver = "myo", address = "{ADDRESS}" }}
+        screen = {{ driver = "simulated" }}
+        """)
+    myo = FakeMyo(ADDRESS, speed=1.0, seed=3)
+    myo.drop_link_at_s = 1.5      # armband time: during the first recording
+    myo.outage_s = 1.0            # out of range for a second, then back
+    air = FakeAir(myo)
+    monkeypatch.setitem(drivers.BLE_BACKENDS, "client", air.client_backend)
+    monkeypatch.setitem(drivers.BLE_BACKENDS, "scanner", air.scanner_backend)
+    safe_calls: list[float] = []
+    original = SessionRig.safe_state
+
+    def counting_safe_state(self):
+        safe_calls.append(self.now())
+        original(self)
+
+    monkeypatch.setattr(SessionRig, "safe_state", counting_safe_state)
+    prompters: list[_Spy] = []
+
+    def factory(rig):
+        prompters.append(_Spy(rig))
+        return prompters[0]
+
+    store = tmp_path / "s.sqlite"
+    summary = run_session(path, store_path=store, prompter_factory=factory)
+
+    assert len(prompters[0].failures) == 1
+    assert re.match(r"watchdog: input '(emg|imu)' \(myo-ble\) delivered no data for [0-9.]+ s "
+                    r"\(limit 0\.25 s\); actuators made safe$", prompters[0].failures[0])
+    assert safe_calls, "the watchdog must make the actuators safe"
+    assert summary.completed == 2 and summary.failed == 1 and summary.skipped == 0
+    assert any(k == "link_lost" for k, _, _ in myo.events)
+    assert myo.connections >= 2                  # it reconnected
+    with StoreReader(store) as r:
+        attempts = r.attempts()
+        assert [a["status"] for a in attempts] == ["failed", "completed", "completed"]
+        failed = attempts[0]
+        # what the failed attempt recorded before the drop is kept
+        emg = r.stream(failed["id"], "emg")
+        assert len(emg.t_s) > 100
+        assert np.all(np.diff(emg.t_s) > 0)
+        assert r.sessions()[0]["status"] == "completed"
+        notes = [e["text"] for e in r.events() if e["kind"] == "device"]
+        assert any(n.startswith("waiting for") for n in notes)
+        assert any(n.endswith("streaming again") for n in notes)
+
+
+def test_devices_check_measures_a_streaming_armband(tmp_path: Path,
+                                                    monkeypatch: pytest.MonkeyPatch) -> None:
+    from sessions.device_check import check_session_devices
+
+    path = _session(tmp_path, f"""\
+        emg = {{ driver = "myo", address = "{ADDRESS}" }}
+        imu = {{ driver = "myo", address = "{ADDRESS}" }}
+        screen = {{ driver = "simulated" }}
+        """)
+    air = FakeAir(FakeMyo(ADDRESS, speed=1.0, battery_percent=64))
+    monkeypatch.setitem(drivers.BLE_BACKENDS, "client", air.client_backend)
+    monkeypatch.setitem(drivers.BLE_BACKENDS, "scanner", air.scanner_backend)
+    res = check_session_devices(path, seconds=1.0)
+    emg, imu = res["devices"]["emg"], res["devices"]["imu"]
+    assert res["ok"], res
+    assert emg["nominal_hz"] == 200 and 170 < emg["rate_hz"] < 230
+    assert imu["nominal_hz"] == 50 and 40 < imu["rate_hz"] < 60
+    assert emg["gaps"] == 0 and emg["battery_percent"] == 64
+    assert res["devices"]["screen"] == {"driver": "simulated", "kind": "display", "ok": True,
+                                        "simulated": True}
+
+
+def test_devices_check_without_bluetooth_names_the_role_and_reason(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from sessions.device_check import check_session_devices
+
+    path = _session(tmp_path, """\
+        emg = { driver = "myo", scan_timeout_s = 0.3 }
+        imu = { driver = "myo", scan_timeout_s = 0.3 }
+        screen = { driver = "simulated" }
+        """)
+    air = FakeAir(adapter_error=FileNotFoundError(2, "No such file or directory"))
+    monkeypatch.setitem(drivers.BLE_BACKENDS, "client", air.client_backend)
+    monkeypatch.setitem(drivers.BLE_BACKENDS, "scanner", air.scanner_backend)
+    res = check_session_devices(path, seconds=0.5)
+    assert not res["ok"]
+    for role in ("emg", "imu"):
+        assert res["devices"][role]["problem"].startswith("cannot be opened: ")
+        assert "Bluetooth" in res["devices"][role]["problem"]
+
+
+def test_stream_stats_counts_gaps_and_missing_samples() -> None:
+    from sessions.device_check import stream_stats
+
+    t = np.concatenate([np.arange(0, 100) / 100, (np.arange(105, 200)) / 100])
+    res = stream_stats(t, 100.0, 2.0)
+    assert res["samples"] == 195 and res["rate_hz"] == pytest.approx(97.5)
+    assert res["gaps"] == 1 and res["missing"] == 5
+    assert res["longest_gap_s"] == pytest.approx(0.06)
+
+
+def test_hand_safe_state_is_configured_per_device(tmp_path: Path) -> None:
+    protocol = ROOT / "protocols" / "library" / "force-level-tracking.toml"
+    path = tmp_path / "s.toml"
+    path.write_text(textwrap.dedent(f"""\
+        [session]
+        id = "safe-open"
+        study = "force-level-tracking"
+        protocol = "{protocol}"
+        [subjects]
+        ids = ["sim-01"]
+        simulated = true
+        [devices]
+        emg = {{ driver = "simulated" }}
+        hand = {{ driver = "simulated", safe = "open", limits = {{ max_joint_velocity_rad_s = 2.0 }} }}
+        vibration = {{ driver = "simulated" }}
+        screen = {{ driver = "simulated" }}
+        """))
+    loaded = load_session(path)
+    rig = SessionRig(loaded.protocol.model, dict(loaded.model.devices), 0)
+    profile = rig.cohort(["sim-01"], 0)[0]
+    rig.start_attempt(profile, 0, 0, 0.0)
+    hand = rig.devices["hand"]
+    assert hand.command_joint_velocity([9.0] * 15) == [2.0] * 15      # the session's cap
+    rig.safe_state()
+    assert rig.holder.world.hand.qdot_ref == [-0.5] * 5               # opening at 1/4 cap
+    hand.safe_mode = "hold"
+    rig.safe_state()
+    assert rig.holder.world.hand.qdot_ref == [0.0] * 5
+
+
+# -- serial devices on emulated ports ------------------------------------------------------------
+
+def _aan_session(tmp: Path, glove: str) -> Path:
+    protocol = ROOT / "protocols" / "library" / "aan-grasp.toml"
+    path = tmp / "aan.toml"
+    path.write_text(textwrap.dedent(f"""\
+        [session]
+        id = "glove-bench"
+        study = "aan-grasp"
+        protocol = "{protocol}"
+        [subjects]
+        ids = ["sim-01"]
+        simulated = true
+        [devices]
+        emg = {{ driver = "simulated" }}
+        screen = {{ driver = "simulated" }}
+        """) + glove + "\n")
+    return path
+
+
+def test_a_soft_glove_on_a_serial_port_is_capped_by_the_session_script(tmp_path: Path) -> None:
+    from devices.serial.emulators import SoftGloveEmulator
+
+    emu = SoftGloveEmulator().start_pty()
+    try:
+        path = _aan_session(tmp_path, f'glove = {{ driver = "soft-glove", port = "{emu.port}", '
+                                      'limits = { max_finger_force_n = 4.0 } }')
+        loaded = load_session(path)
+        rig = SessionRig(loaded.protocol.model, dict(loaded.model.devices), 0)
+        glove = rig.devices["glove"]
+        assert type(glove).__name__ == "SerialSoftGlove" and glove.role == "glove"
+        assert rig.watched["glove"][1] == pytest.approx(2.5)      # 5 periods of the 2 Hz FSRs
+        from devices.clock import WallClock
+        rig.clock = WallClock()
+        rig.open()
+        try:
+            def forces() -> list[list[float]]:
+                return [[float(x) for x in f[2:]] for f in emu.received if f[0] == "F"]
+
+            def wait_for(row: list[float]) -> None:
+                deadline = time.monotonic() + 2
+                while time.monotonic() < deadline and row not in forces():
+                    time.sleep(0.01)
+
+            assert glove.command_forces([10.0, 1.0, float("inf")]) == [4.0, 1.0, 0.0]
+            wait_for([4.0, 1.0, 0.0])
+            rig.safe_state()
+            wait_for([0.0, 0.0, 0.0])
+            sent = forces()
+            assert [4.0, 1.0, 0.0] in sent and sent[-1] == [0.0, 0.0, 0.0]   # safe: 0 N
+            assert all(0.0 <= x <= 4.0 for f in sent for x in f)
+        finally:
+            rig.close()
+    finally:
+        emu.stop()
+
+
+def test_devices_check_on_serial_ports_and_an_unplugged_one(tmp_path: Path) -> None:
+    from devices.serial.emulators import SoftGloveEmulator
+    from sessions.device_check import check_session_devices
+
+    emu = SoftGloveEmulator().start_pty()
+    try:
+        path = _aan_session(tmp_path, f'glove = {{ driver = "soft-glove", port = "{emu.port}" }}')
+        res = check_session_devices(path, seconds=1.5)
+        glove = res["devices"]["glove"]
+        assert res["ok"], res
+        assert glove["ok"] and glove["actuator_answered"]
+        assert glove["expected_rate_hz"] == pytest.approx(2.0)
+    finally:
+        emu.stop()
+    path = _aan_session(tmp_path, 'glove = { driver = "soft-glove", port = "/dev/ttyHANDLAB9" }')
+    res = check_session_devices(path, seconds=0.5)
+    assert not res["ok"]
+    assert "/dev/ttyHANDLAB9" in res["devices"]["glove"]["problem"]
