@@ -408,3 +408,68 @@ def test_devices_check_on_serial_ports_and_an_unplugged_one(tmp_path: Path) -> N
     res = check_session_devices(path, seconds=0.5)
     assert not res["ok"]
     assert "/dev/ttyHANDLAB9" in res["devices"]["glove"]["problem"]
+
+
+def test_a_real_armband_with_a_simulated_glove_for_a_real_subject(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """How a lab develops: the armband is real, the glove simulated; the simulated glove runs
+    in a world of its own (no simulated person is read), its limits still apply."""
+    from devices.clock import WallClock
+    from devices.sim.glove import GloveWorld
+
+    protocol = ROOT / "protocols" / "library" / "aan-grasp.toml"
+    path = tmp_path / "mixed.toml"
+    path.write_text(textwrap.dedent(f"""\
+        [session]
+        id = "mixed"
+        study = "aan-grasp"
+        protocol = "{protocol}"
+        [subjects]
+        ids = ["P07"]
+        [devices]
+        emg = {{ driver = "myo", address = "{ADDRESS}" }}
+        glove = {{ driver = "simulated", limits = {{ max_finger_force_n = 6 }} }}
+        screen = {{ driver = "simulated" }}
+        """))
+    air = FakeAir(FakeMyo(ADDRESS, speed=1.0))
+    monkeypatch.setitem(drivers.BLE_BACKENDS, "client", air.client_backend)
+    monkeypatch.setitem(drivers.BLE_BACKENDS, "scanner", air.scanner_backend)
+    loaded = load_session(path)
+    rig = SessionRig(loaded.protocol.model, dict(loaded.model.devices), 0,
+                     safety=loaded.model.safety, real_subjects=True)
+    rig.clock = WallClock()
+    rig.open()
+    try:
+        rig.start_attempt(None, 0, 0, rig.now())          # a real subject: no profile
+        assert isinstance(rig.holder.world, GloveWorld)
+        assert rig.devices["glove"].command_forces([20.0, 1.0, 1.0]) == [6.0, 1.0, 1.0]
+        deadline = time.monotonic() + 3
+        n = 0
+        while time.monotonic() < deadline and n < 100:
+            time.sleep(0.05)
+            rig.sync(rig.now())
+            n += len(rig.devices["emg"].read().t_s)
+        assert n >= 100                                  # the real armband streams
+        rig.check_inputs()                               # and is not silent
+    finally:
+        rig.close()
+
+
+def test_devices_check_command_line_without_bluetooth(tmp_path: Path,
+                                                     monkeypatch: pytest.MonkeyPatch,
+                                                     capsys: pytest.CaptureFixture) -> None:
+    from sessions.cli import main
+
+    path = _session(tmp_path, """\
+        emg = { driver = "myo", scan_timeout_s = 0.3 }
+        imu = { driver = "myo", scan_timeout_s = 0.3 }
+        screen = { driver = "simulated" }
+        """)
+    air = FakeAir(adapter_error=FileNotFoundError(2, "No such file or directory"))
+    monkeypatch.setitem(drivers.BLE_BACKENDS, "client", air.client_backend)
+    monkeypatch.setitem(drivers.BLE_BACKENDS, "scanner", air.scanner_backend)
+    assert main(["devices", "check", str(path), "--seconds", "0.5"]) == 1
+    out = capsys.readouterr().out
+    assert "emg (emg, driver myo): PROBLEM: cannot be opened: " in out
+    assert "screen (display, driver simulated): simulated, nothing to check" in out
+    assert out.rstrip().endswith("some devices have problems (see above)")
