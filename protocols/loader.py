@@ -176,16 +176,23 @@ def validate_model(model: type[M], data: dict[str, Any], path: str | Path) -> M:
         raise ProtocolError(head, path) from None
 
 
+def _need_role(p: Protocol, key: str, role: str, kind: str, path: str | Path) -> None:
+    """``key`` names ``role``: it must be declared under [roles] and be a ``kind`` role."""
+    roles = p.roles
+    if role not in roles:
+        raise ProtocolError(
+            f"{key}: role '{role}' is not declared under [roles]; declared roles: "
+            f"{', '.join(roles)}.{did_you_mean(role, roles)}", path)
+    if roles[role].kind != kind:
+        raise ProtocolError(
+            f"{key}: role '{role}' is a '{roles[role].kind}' role; expected a '{kind}' role", path)
+
+
 def _cross_check(p: Protocol, path: str | Path) -> None:
     roles = p.roles
+
     def need_role(key: str, role: str, kind: str) -> None:
-        if role not in roles:
-            raise ProtocolError(
-                f"{key}: role '{role}' is not declared under [roles]; declared roles: "
-                f"{', '.join(roles)}.{did_you_mean(role, roles)}", path)
-        if roles[role].kind != kind:
-            raise ProtocolError(
-                f"{key}: role '{role}' is a '{roles[role].kind}' role; expected a '{kind}' role", path)
+        _need_role(p, key, role, kind, path)
 
     for name in p.signal:
         if name not in roles:
@@ -329,15 +336,8 @@ def _check_gesture(p: Protocol, path: str | Path) -> None:
     if g is not None:
         for key, role, kind in (("gesture.input", g.input, "smart-glove"),
                                 ("gesture.output", g.output, "gripper")):
-            if role is None:
-                continue
-            if role not in p.roles:
-                raise ProtocolError(
-                    f"{key}: role '{role}' is not declared under [roles]; declared roles: "
-                    f"{', '.join(p.roles)}.{did_you_mean(role, p.roles)}", path)
-            if p.roles[role].kind != kind:
-                raise ProtocolError(f"{key}: role '{role}' is a '{p.roles[role].kind}' role; "
-                                    f"expected a '{kind}' role", path)
+            if role is not None:
+                _need_role(p, key, role, kind, path)
     for i, b in enumerate(p.blocks):
         for j, t in enumerate(b.trials):
             key = f"blocks[{i}].trials[{j}]"
@@ -374,15 +374,8 @@ def _check_esf(p: Protocol, path: str | Path) -> None:
                                 ("esf.stimulator", e.stimulator, "stimulator"),
                                 ("esf.vibration", e.vibration, "vibration-motors"),
                                 ("esf.emg", e.emg, "emg"), ("esf.display", e.display, "display")):
-            if role is None:
-                continue
-            if role not in p.roles:
-                raise ProtocolError(
-                    f"{key}: role '{role}' is not declared under [roles]; declared roles: "
-                    f"{', '.join(p.roles)}.{did_you_mean(role, p.roles)}", path)
-            if p.roles[role].kind != kind:
-                raise ProtocolError(f"{key}: role '{role}' is a '{p.roles[role].kind}' role; "
-                                    f"expected a '{kind}' role", path)
+            if role is not None:
+                _need_role(p, key, role, kind, path)
         n = p.roles[e.emg].channels
         if e.flexor_channel >= n:
             raise ProtocolError(f"esf.flexor_channel: channel {e.flexor_channel} does not "
