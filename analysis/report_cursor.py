@@ -21,7 +21,7 @@ from analysis.errors import AnalysisError
 from analysis.render import Block, heading, paragraph, render_html, render_md
 from analysis.report import _data_source
 from analysis.stats import StatsError, paired_tests
-from analysis.store_io import attempts_table, trials_table
+from analysis.store_io import study_tables
 from sessions.store import StoreReader
 
 __all__ = ["write_cursor_report", "PROTOCOL_IDS", "decoder_table", "balance_table", "header_blocks"]
@@ -239,11 +239,7 @@ def write_cursor_report(store_path: str | Path, out_dir: str | Path) -> Path:
     balance store; return the HTML path."""
     out = Path(out_dir)
     with StoreReader(store_path) as reader:
-        sessions = reader.sessions()
-        if not sessions:
-            raise AnalysisError(f"store {str(store_path)!r} holds no session; run one first")
-        trials = trials_table(reader)
-        attempts = attempts_table(reader)
+        sessions, trials, attempts = study_tables(reader, store_path)
         fig_dir = out / "figures"
         fig_dir.mkdir(parents=True, exist_ok=True)
         ids = sorted({s["protocol_id"] for s in sessions})

@@ -24,7 +24,7 @@ from analysis.errors import AnalysisError
 from analysis.render import Block, heading, paragraph, render_html, render_md
 from analysis.report_cursor import header_blocks
 from analysis.stats import StatsError, paired_tests
-from analysis.store_io import attempts_table, trials_table
+from analysis.store_io import study_tables
 from sessions.store import StoreReader
 
 __all__ = ["write_esf_report", "PROTOCOL_ID", "CONDITIONS", "success_table", "amputee_subjects",
@@ -169,11 +169,7 @@ def write_esf_report(store_path: str | Path, out_dir: str | Path) -> Path:
     """
     out = Path(out_dir)
     with StoreReader(store_path) as reader:
-        sessions = reader.sessions()
-        if not sessions:
-            raise AnalysisError(f"store {str(store_path)!r} holds no session; run one first")
-        trials = trials_table(reader)
-        attempts = attempts_table(reader)
+        sessions, trials, attempts = study_tables(reader, store_path)
         if trials.empty or "success" not in trials:
             raise AnalysisError(f"store {str(store_path)!r} has no completed esf-grasp trials")
         trials = trials[trials["success"].notna()].copy()

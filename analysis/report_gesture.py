@@ -18,7 +18,7 @@ import pandas as pd
 from analysis.errors import AnalysisError
 from analysis.render import Block, heading, paragraph, render_html, render_md
 from analysis.report_cursor import header_blocks
-from analysis.store_io import attempts_table, session_protocol, trials_table
+from analysis.store_io import session_protocol, study_tables
 from sessions.store import StoreReader
 
 __all__ = ["write_gesture_report", "PROTOCOL_ID", "accuracy_table", "confusion_matrix",
@@ -186,11 +186,7 @@ def write_gesture_report(store_path: str | Path, out_dir: str | Path) -> Path:
     """
     out = Path(out_dir)
     with StoreReader(store_path) as reader:
-        sessions = reader.sessions()
-        if not sessions:
-            raise AnalysisError(f"store {str(store_path)!r} holds no session; run one first")
-        trials = trials_table(reader)
-        attempts = attempts_table(reader)
+        sessions, trials, attempts = study_tables(reader, store_path)
         if trials.empty or "predicted" not in trials:
             raise AnalysisError(f"store {str(store_path)!r} has no completed gesture trials")
         trials = trials[trials["predicted"].notna()]

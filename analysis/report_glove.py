@@ -16,7 +16,7 @@ import pandas as pd
 from analysis.errors import AnalysisError
 from analysis.render import Block, heading, paragraph, render_html, render_md
 from analysis.report_cursor import header_blocks
-from analysis.store_io import attempts_table, trials_table
+from analysis.store_io import study_tables
 from sessions.store import StoreReader
 
 __all__ = ["write_glove_report", "PROTOCOL_ID", "mse_table"]
@@ -92,11 +92,7 @@ def write_glove_report(store_path: str | Path, out_dir: str | Path) -> Path:
     """Write ``report.html``, ``report.md`` and ``figures/`` for an aan-grasp store."""
     out = Path(out_dir)
     with StoreReader(store_path) as reader:
-        sessions = reader.sessions()
-        if not sessions:
-            raise AnalysisError(f"store {str(store_path)!r} holds no session; run one first")
-        trials = trials_table(reader)
-        attempts = attempts_table(reader)
+        sessions, trials, attempts = study_tables(reader, store_path)
         if trials.empty:
             raise AnalysisError(f"store {str(store_path)!r} has no completed glove trials")
         figs = out / "figures"

@@ -23,7 +23,7 @@ from analysis.errors import AnalysisError
 from analysis.export import TABLE_FLOAT_FORMAT
 from analysis.render import Block, heading, paragraph, render_html, render_md
 from analysis.report_cursor import header_blocks
-from analysis.store_io import PATTERN_COLUMNS, attempts_table, trials_table
+from analysis.store_io import PATTERN_COLUMNS, study_tables
 from sessions.store import StoreReader
 
 __all__ = ["write_patterns_report", "PROTOCOL_ID", "TABLE6_ROWS", "table6", "session_means"]
@@ -172,11 +172,7 @@ def write_patterns_report(store_path: str | Path, out_dir: str | Path) -> Path:
     """
     out = Path(out_dir)
     with StoreReader(store_path) as reader:
-        sessions = reader.sessions()
-        if not sessions:
-            raise AnalysisError(f"store {str(store_path)!r} holds no session; run one first")
-        trials = trials_table(reader)
-        attempts = attempts_table(reader)
+        sessions, trials, attempts = study_tables(reader, store_path)
     svm = _svm_rows(trials[trials["protocol"] == PROTOCOL_ID]) if len(trials) else trials
     if svm.empty:
         raise AnalysisError(f"store {str(store_path)!r} has no completed {_KIND!r} trial to "

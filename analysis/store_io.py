@@ -24,7 +24,7 @@ from analysis.errors import AnalysisError
 from analysis.force_tracking import force_magnitude, level_metrics
 from sessions.store import StoreReader
 
-__all__ = ["trials_table", "attempts_table", "force_trace", "session_protocol", "KIND_ROWS",
+__all__ = ["trials_table", "attempts_table", "study_tables", "force_trace", "session_protocol", "KIND_ROWS",
            "TRIAL_COLUMNS", "ATTEMPT_COLUMNS", "FORCE_LEVEL_COLUMNS", "FORCE_METRIC_COLUMNS",
            "FINGERS"]
 
@@ -360,6 +360,22 @@ def trials_table(reader: StoreReader) -> pd.DataFrame:
     if "settled" in df:
         df["settled"] = df["settled"].astype(bool)
     return df
+
+
+def study_tables(reader: StoreReader, store_path: Any) -> tuple[list[dict[str, Any]],
+                                                                pd.DataFrame, pd.DataFrame]:
+    """What a study's report starts from: the store's sessions, :func:`trials_table` and
+    :func:`attempts_table`.
+
+    Raises
+    ------
+    AnalysisError
+        The store holds no session.
+    """
+    sessions = reader.sessions()
+    if not sessions:
+        raise AnalysisError(f"store {str(store_path)!r} holds no session; run one first")
+    return sessions, trials_table(reader), attempts_table(reader)
 
 
 def attempts_table(reader: StoreReader) -> pd.DataFrame:
