@@ -473,3 +473,24 @@ def test_devices_check_command_line_without_bluetooth(tmp_path: Path,
     assert "emg (emg, driver myo): PROBLEM: cannot be opened: " in out
     assert "screen (display, driver simulated): simulated, nothing to check" in out
     assert out.rstrip().endswith("some devices have problems (see above)")
+
+
+def test_a_busy_serial_port_is_named_with_the_reason(tmp_path: Path) -> None:
+    from devices.base import DeviceError
+    from devices.serial import SerialSoftGlove
+    from devices.serial.emulators import SoftGloveEmulator
+    from sessions.device_check import check_session_devices
+
+    emu = SoftGloveEmulator().start_pty()
+    first = SerialSoftGlove(emu.port, boot_timeout_s=2.0)
+    try:
+        first.open()
+        with pytest.raises(DeviceError, match=r"glove: cannot open serial port '"
+                           + re.escape(emu.port) + r"'.*the port is busy: another program"):
+            SerialSoftGlove(emu.port, boot_timeout_s=2.0).open()
+        path = _aan_session(tmp_path, f'glove = {{ driver = "soft-glove", port = "{emu.port}" }}')
+        res = check_session_devices(path, seconds=0.5)
+        assert not res["ok"] and "the port is busy" in res["devices"]["glove"]["problem"]
+    finally:
+        first.close()
+        emu.stop()

@@ -306,15 +306,22 @@ class LineTransport:
         except ImportError as exc:
             raise DeviceError(f"{self.role}: opening {self.port!r} needs the 'pyserial' "
                               "package, which is not installed (pip install pyserial)") from exc
+        options = dict(self.serial_options)
+        if "://" not in self.port:
+            # a device path: lock it, so that a second program cannot talk to the device too
+            options.setdefault("exclusive", True)
         try:
             return serial.serial_for_url(self.port, baudrate=self.baudrate,
-                                         timeout=_READ_TIMEOUT_S, write_timeout=1.0,
-                                         **self.serial_options)
+                                         timeout=_READ_TIMEOUT_S, write_timeout=1.0, **options)
         except (serial.SerialException, OSError, ValueError) as exc:
             hint = ("is the device plugged in and the port name right? 'handlab devices scan' "
                     "lists the serial ports")
             if getattr(exc, "errno", None) == errno.EACCES or "ermission denied" in str(exc):
                 hint = "the user may lack permission (on Linux, join the 'dialout' group)"
+            elif (getattr(exc, "errno", None) in (errno.EBUSY, errno.EAGAIN)
+                  or "exclusively lock" in str(exc) or "busy" in str(exc).lower()):
+                hint = ("the port is busy: another program (a serial monitor, another handlab) "
+                        "has it open; close that program and try again")
             raise DeviceError(f"{self.role}: cannot open serial port {self.port!r}: {exc}; "
                               f"{hint}") from exc
 
