@@ -10,6 +10,8 @@ The success ratio of an object under a condition is successes / grasps over its 
 grasp counts, whether it succeeded or not, and a retry after a slip is the next grasp.
 A subject is in the amputee group when the simulated profile stored with the session says so,
 or, for real subjects (no stored profile), when the pseudonymous id starts with ``amp``.
+Only the rows of esf-grasp trials of the esf-grasp-sets protocol are read; when the store holds
+several sessions, a subject is ``session/subject`` so that runs with the same ids stay apart.
 """
 
 from __future__ import annotations
@@ -35,17 +37,17 @@ CONDITIONS = ("NESF", "WESF", "WVM")
 _COLOURS = {"NESF": "#bbbbbb", "WESF": "#4477aa", "WVM": "#ee6677"}
 
 
-def amputee_subjects(reader: StoreReader) -> set[str]:
-    """Subjects of the amputee group: ``profile["amputee"]`` when a simulated profile is
-    stored, else an id starting with ``amp`` (any case)."""
+def amputee_subjects(reader: StoreReader) -> set[tuple[str, str]]:
+    """``(session, subject)`` pairs of the amputee group: ``profile["amputee"]`` when a
+    simulated profile is stored, else an id starting with ``amp`` (any case)."""
     out = set()
     for s in reader.subjects():
         prof = s["profile"]
         if prof is not None and "amputee" in prof:
             if prof["amputee"]:
-                out.add(s["subject"])
+                out.add((s["session"], s["subject"]))
         elif s["subject"].lower().startswith("amp"):
-            out.add(s["subject"])
+            out.add((s["session"], s["subject"]))
     return out
 
 
@@ -170,10 +172,20 @@ def write_esf_report(store_path: str | Path, out_dir: str | Path) -> Path:
     out = Path(out_dir)
     with StoreReader(store_path) as reader:
         sessions, trials, attempts = study_tables(reader, store_path)
-        if trials.empty or "success" not in trials:
+        if len(trials) and {"success", "condition", "object"} <= set(trials.columns):
+            # the esf-grasp rows only: this protocol, a grasp's condition and its result
+            trials = trials[(trials["protocol"] == PROTOCOL_ID)
+                            & trials["condition"].isin(CONDITIONS)
+                            & trials["object"].notna() & trials["success"].notna()].copy()
+        else:
+            trials = trials.iloc[0:0]
+        if trials.empty:
             raise AnalysisError(f"store {str(store_path)!r} has no completed esf-grasp trials")
-        trials = trials[trials["success"].notna()].copy()
-        amputees = amputee_subjects(reader)
+        pairs = amputee_subjects(reader)
+    amp_rows = [(se, su) in pairs for se, su in zip(trials["session"], trials["subject"])]
+    if trials["session"].nunique() > 1:          # several runs in one store: keep them apart
+        trials = trials.assign(subject=trials["session"] + "/" + trials["subject"])
+    amputees = set(trials.loc[amp_rows, "subject"])
     figs = out / "figures"
     figs.mkdir(parents=True, exist_ok=True)
     blocks: list[Block] = [heading(1, "Report: ESF grasp sets with the HIT/DLR Prosthetic "

@@ -5,6 +5,11 @@ Table I layout (recognition accuracy per user per gesture, and overall) with the
 accuracy over the hold windows beside it, the confusion matrix (table and figure), and the
 gripper command log (what the recognised gestures asked the gripper to do, what was sent and
 what the rate limit held back).
+
+Only ``gesture-elm`` sessions are reported. When a store holds several of them, a subject is
+``<session>/<subject>`` throughout, so that runs with the same subject ids stay apart; the
+gesture list and the methods come from the first ``gesture-elm`` session, and every other one
+must use the same gestures.
 """
 
 from __future__ import annotations
@@ -34,9 +39,13 @@ def _pct(x: float) -> str:
     return "-" if x is None or not np.isfinite(x) else f"{100 * x:.2f} %"
 
 
-def _gestures(reader: StoreReader, sessions: list[dict[str, Any]]) -> list[str]:
-    proto = session_protocol(reader, sessions[0]["name"])
+def _gestures(proto: dict[str, Any]) -> list[str]:
     return list(proto.get("gesture", {}).get("gestures", ["relaxed", "fist", "pinch"]))
+
+
+def _subject_key(several: bool) -> Any:
+    """``attempt -> subject`` as the report names it: ``session/subject`` when ``several``."""
+    return (lambda a: f"{a['session']}/{a['subject']}") if several else (lambda a: a["subject"])
 
 
 def accuracy_table(trials: pd.DataFrame, gestures: list[str],
@@ -85,8 +94,17 @@ def confusion_matrix(trials: pd.DataFrame, gestures: list[str]) -> pd.DataFrame:
     return m
 
 
-def gripper_log(reader: StoreReader) -> pd.DataFrame:
+def gripper_log(reader: StoreReader, sessions: set[str] | None = None,
+                several: bool = False) -> pd.DataFrame:
     """Every gripper command the gesture trials asked for.
+
+    Parameters
+    ----------
+    reader : sessions.store.StoreReader
+    sessions : set of str, optional
+        Session names to include (default: all).
+    several : bool
+        Name subjects ``session/subject`` (several sessions in one report).
 
     Returns
     -------
@@ -95,13 +113,14 @@ def gripper_log(reader: StoreReader) -> pd.DataFrame:
         ``rate-limited``), ``recognised`` (the gesture that asked for it).
     """
     rows = []
+    subject = _subject_key(several)
     for a in reader.attempts("completed"):
-        if a["kind"] != "gesture":
+        if a["kind"] != "gesture" or (sessions is not None and a["session"] not in sessions):
             continue
         for e in reader.events(a["id"]):
             if e["kind"] == "gripper":
                 d = e["data"] or {}
-                rows.append({"subject": a["subject"], "plan_index": a["plan_index"],
+                rows.append({"subject": subject(a), "plan_index": a["plan_index"],
                              "t_s": e["t_s"], "command": e["text"],
                              "status": d.get("status", ""), "recognised": d.get("gesture", "")})
     return pd.DataFrame(rows, columns=["subject", "plan_index", "t_s", "command", "status",
@@ -141,27 +160,35 @@ def _confusion_figure(trials: pd.DataFrame, gestures: list[str], path: Path) -> 
     return path
 
 
-def _training_table(reader: StoreReader) -> pd.DataFrame:
+def _training_table(reader: StoreReader, sessions: set[str], several: bool) -> pd.DataFrame:
     rows = []
+    subject = _subject_key(several)
     for a in reader.attempts("completed"):
-        if a["kind"] != "gesture-calibration":
+        if a["kind"] != "gesture-calibration" or a["session"] not in sessions:
             continue
         s = a["summary"]
-        rows.append({"subject": a["subject"], "samples": str(sum(s.get("samples_by_gesture",
-                                                                       {}).values())),
+        held = s.get("test_repetitions")
+        rows.append({"subject": subject(a), "samples": str(sum(s.get("samples_by_gesture",
+                                                                     {}).values())),
                      "train / test": f"{s.get('n_train')} / {s.get('n_test')}",
+                     "held-out repetitions": ("-" if held is None else
+                                              ", ".join(str(r + 1) for r in held) or "none"),
                      "hidden nodes": str(s.get("n_hidden")),
                      "training accuracy": _pct(s.get("train_accuracy", float("nan"))),
                      "testing accuracy": _pct(s.get("test_accuracy", float("nan")))})
     return pd.DataFrame(rows)
 
 
-def _methods(proto: dict[str, Any], gestures: list[str]) -> Block:
+def _methods(proto: dict[str, Any], gestures: list[str], trials: pd.DataFrame) -> Block:
     g = proto.get("gesture", {})
     trial = next((t for b in proto.get("blocks", []) for t in b.get("trials", [])
                   if t.get("kind") == "gesture"), {})
     commands = g.get("commands", {})
     mapping = ", ".join(f"{k} -> {v}" for k, v in commands.items())
+    counts = trials.groupby(["subject", "gesture"]).size()
+    n = int(counts.max()) if len(counts) else 0
+    per = (f"{n}" if counts.min() == n else f"up to {n}") if n else "no"
+    grain = f"multiples of {100 / n:.4g} % (or coarser)" if n else "undefined"
     return paragraph(
         f"Features: the raw ADC codes of one glove sample (index and middle flex sensors, "
         f"thumb FSR){', standardised' if g.get('scaling', 'standard') == 'standard' else ''}. "
@@ -171,7 +198,14 @@ def _methods(proto: dict[str, Any], gestures: list[str]) -> Block:
         f"of a {trial.get('hold_s', 2.0):g} s hold window is classified and the gesture with "
         "most votes is the trial's prediction (ties: the larger summed ELM score). Trial "
         "accuracy is the share of trials whose prediction is the prompted gesture; sample "
-        "accuracy the share of hold-window samples classified correctly. Gripper: "
+        f"accuracy the share of hold-window samples classified correctly. With {per} trials "
+        f"per user and gesture, trial accuracies here are {grain}; the paper's Table I values "
+        "(e.g. 91.33, 69.17, 52.62 %) are not multiples of 2 % and so cannot be shares of the "
+        "paper's 50 trials per gesture: they point to per-sample accuracy, and the "
+        "sample-accuracy table is the one "
+        "to compare with the paper. The ELM's testing accuracy is on whole training "
+        "repetitions held out (every gesture's hold of them), never on samples of a hold "
+        "whose neighbours were trained on. Gripper: "
         f"{mapping or 'none'}; in a hand-over trial the {g.get('handover_release_on', 'pinch')} "
         "sends release.")
 
@@ -187,40 +221,67 @@ def write_gesture_report(store_path: str | Path, out_dir: str | Path) -> Path:
     out = Path(out_dir)
     with StoreReader(store_path) as reader:
         sessions, trials, attempts = study_tables(reader, store_path)
-        if trials.empty or "predicted" not in trials:
-            raise AnalysisError(f"store {str(store_path)!r} has no completed gesture trials")
-        trials = trials[trials["predicted"].notna()]
-        gestures = _gestures(reader, sessions)
+        sessions = [s for s in sessions if s["protocol_id"] == PROTOCOL_ID]
+        names = {s["name"] for s in sessions}
+        if len(trials) and "predicted" in trials:
+            trials = trials[(trials["protocol"] == PROTOCOL_ID) & trials["session"].isin(names)
+                            & trials["predicted"].notna()]
+        if not sessions or trials.empty or "predicted" not in trials:
+            raise AnalysisError(f"store {str(store_path)!r} has no completed gesture trials "
+                                f"of a {PROTOCOL_ID!r} session")
+        several = trials["session"].nunique() > 1
+        if several:                         # several runs in one store: keep them apart
+            trials = trials.assign(subject=trials["session"] + "/" + trials["subject"])
+        attempts = attempts[attempts["session"].isin(names)]
         proto = session_protocol(reader, sessions[0]["name"])
+        gestures = _gestures(proto)
+        for other in sessions[1:]:
+            theirs = _gestures(session_protocol(reader, other["name"]))
+            if theirs != gestures:
+                raise AnalysisError(f"store {str(store_path)!r}: session {other['name']!r} has "
+                                    f"gestures {theirs}, session {sessions[0]['name']!r} has "
+                                    f"{gestures}; expected the same gestures in every "
+                                    f"{PROTOCOL_ID!r} session of one report")
         figs = out / "figures"
         figs.mkdir(parents=True, exist_ok=True)
         blocks: list[Block] = [heading(1, "Report: smart-glove gesture recognition with an "
                                           "ELM")]
         blocks += header_blocks(sessions, trials, attempts)
-        planned = sum(1 for s in sessions for e in s["plan"] if e["kind"] == "gesture")
+        planned = sum(1 for s in sessions if s["name"] in set(trials["session"])
+                      for e in s["plan"] if e["kind"] == "gesture")
         blocks.append(paragraph(f"Gesture trials: {planned} planned, {len(trials)} with a "
                                 "result row."))
-        blocks += [heading(2, "Methods"), _methods(proto, gestures)]
-        train = _training_table(reader)
+        blocks += [heading(2, "Methods"), _methods(proto, gestures, trials)]
+        train = _training_table(reader, set(trials["session"]), several)
         blocks += [heading(2, "ELM training"), paragraph(
-            "Each user's labelled training recording; the testing accuracy is on the "
-            "stratified held-out samples (paper 003: nearly 94 % at best).")]
+            "Each user's labelled training recording; the ELM is fitted on the training "
+            "repetitions and the testing accuracy is on the samples of the held-out "
+            "repetitions, whole holds of every gesture that the fit never saw (paper 003: "
+            "nearly 94 % at best).")]
         if len(train):
             blocks.append(_table(train, "Training and testing accuracy per user"))
-        blocks += [heading(2, "Gesture recognition"),
+        blocks += [heading(2, "Gesture recognition"), paragraph(
+            "Two tables: the trial accuracy in the layout of Table I (one decision per "
+            "trial) and, next to it, the sample accuracy, the measure comparable with the "
+            "paper's Table I (see Methods)."),
                    _table(accuracy_table(trials, gestures),
                           "Table I: gesture recognition results (trial accuracy, majority vote "
                           "over the hold window)"),
                    _table(accuracy_table(trials, gestures, "sample_accuracy"),
-                          "Sample accuracy: share of hold-window samples classified correctly")]
+                          "Sample accuracy (comparable with the paper's Table I): share of "
+                          "hold-window samples classified correctly")]
         paper = pd.DataFrame([{"user": f"USER {k + 1}", **{
             f"{g.upper()} - {i}": f"{PAPER_TABLE_I[g][k]:.2f} %" for i, g in enumerate(gestures)
             if g in PAPER_TABLE_I}} for k in range(3)])
         blocks.append(_table(paper, "Paper 003, Table I, for comparison"))
         acc = trials.groupby("gesture")["correct"].mean()
+        sacc = trials.groupby("gesture")["sample_accuracy"].mean()
         worst = min(gestures, key=lambda g: acc.get(g, np.inf))
+        sworst = min(gestures, key=lambda g: sacc.get(g, np.inf))
         blocks.append(paragraph(f"Least accurate gesture over all users: {worst} "
-                                f"({_pct(acc.get(worst, float('nan')))})."))
+                                f"({_pct(acc.get(worst, float('nan')))} of trials); by sample "
+                                f"accuracy: {sworst} "
+                                f"({_pct(sacc.get(sworst, float('nan')))} of samples)."))
         cm = confusion_matrix(trials, gestures)
         cm_rows = []
         for g in gestures:
@@ -235,7 +296,7 @@ def write_gesture_report(store_path: str | Path, out_dir: str | Path) -> Path:
         blocks.append(Block("figure", src="figures/confusion_matrix.png",
                             alt="confusion matrices", text="Confusion matrices: all users and "
                             "each user (count and row %)."))
-        log = gripper_log(reader)
+        log = gripper_log(reader, set(trials["session"]), several)
         blocks.append(heading(2, "Gripper commands"))
         if log.empty:
             blocks.append(paragraph("No gripper command was asked for."))

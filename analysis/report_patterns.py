@@ -1,14 +1,18 @@
 """Report of the motion-pattern SVM study (paper 001, sections 4.1 and 4.4).
 
-Sections: the header, the methods (pattern numbering, data sets, SVM and grid search), per
-subject the paper's Table 6 layout for the last recording session (rows (I), (II), (I,III),
-(II,III), columns the ten patterns, blank where a data set has no sample of the pattern, as
-for relaxation in Threshold data) with the transient-data proof rows (I,IV), (II,IV) of
-Fig. 6b below it, the success ratios across sessions (mean over patterns, Fig. 6a), the C and
-gamma chosen by the grid search, and two figures: the learning curve (proof ratios over the
-sessions) and the per-pattern proof ratios of the last session. ``success_ratios.csv`` next
-to the report holds every ratio (the ``motion-pattern-svm`` rows of the trials table) with
-the float format of :mod:`analysis.export`.
+Sections: the header, the methods (pattern numbering, data sets, SVM, grid search and its
+subsample size, the fitting subsample on which the training rows are measured), per subject
+the paper's Table 6 layout for the recording session ``table6_session`` of the
+``motion-pattern-svm`` step (default 5, the paper's Table 6 is the 5th session; a subject
+without that session shows its last one, and the caption says so) with rows (I), (II),
+(I,III), (II,III), columns the ten patterns, blank where a data set has no sample of the
+pattern (as for relaxation in Threshold data), and the transient-data proof rows (I,IV),
+(II,IV) of Fig. 6b below it; the success ratios across sessions (mean over patterns,
+Fig. 6a), the C and gamma chosen by the grid search, and two figures: the learning curve
+(proof ratios over the sessions) and the per-pattern proof ratios of the session shown in
+the tables. ``success_ratios.csv`` next to the report holds every ratio (the
+``motion-pattern-svm`` rows of the trials table) with the float format of
+:mod:`analysis.export`.
 """
 
 from __future__ import annotations
@@ -23,10 +27,12 @@ from analysis.errors import AnalysisError
 from analysis.export import TABLE_FLOAT_FORMAT
 from analysis.render import Block, heading, paragraph, render_html, render_md
 from analysis.report_cursor import header_blocks
-from analysis.store_io import PATTERN_COLUMNS, study_tables
+from analysis.store_io import PATTERN_COLUMNS, session_protocol, study_tables
+from protocols.schema import MotionPatternSvmTrial
 from sessions.store import StoreReader
 
-__all__ = ["write_patterns_report", "PROTOCOL_ID", "TABLE6_ROWS", "table6", "session_means"]
+__all__ = ["write_patterns_report", "PROTOCOL_ID", "TABLE6_ROWS", "table6", "session_means",
+           "table6_session"]
 
 PROTOCOL_ID = "motion-patterns-svm"
 #: Rows of the paper's Table 6, in order.
@@ -68,6 +74,30 @@ def table6(trials: pd.DataFrame, subject: str, session_index: int,
     pv = t.pivot_table(index="row", columns="pattern", values="success_ratio", aggfunc="first")
     pats = sorted(t["pattern"].unique())
     return (pv.reindex(index=list(rows), columns=pats) * 100.0)
+
+
+def table6_session(trials: pd.DataFrame, subject: str, wanted: int) -> tuple[int, str]:
+    """The session of ``subject`` to show in the Table 6 layout, and a note for the caption.
+
+    Returns
+    -------
+    session : int
+        ``wanted`` when the subject has it, otherwise the subject's last session.
+    note : str
+        Empty when ``wanted`` is shown; otherwise says which session was asked for and why
+        another is shown.
+    """
+    t = _svm_rows(trials)
+    have = sorted(set(t[t["subject"] == subject]["session_index"].tolist()))
+    if not have:
+        raise AnalysisError(f"no motion-pattern-svm rows for subject {subject!r}")
+    if wanted in have:
+        return wanted, ""
+    last = have[-1]
+    why = (f"this subject has only {len(have)} session(s)" if last < wanted
+           else f"this subject has no session {wanted}")
+    return last, (f"; table6_session = {wanted} was asked for, but {why}, so the last "
+                  f"session ({last}) is shown")
 
 
 def session_means(trials: pd.DataFrame) -> pd.DataFrame:
@@ -116,23 +146,23 @@ def _learning_figure(means: pd.DataFrame, path: Path) -> Path:
     return path
 
 
-def _pattern_figure(trials: pd.DataFrame, last: dict[str, int], path: Path) -> Path:
+def _pattern_figure(trials: pd.DataFrame, shown: dict[str, int], path: Path) -> Path:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
     t = _svm_rows(trials)
     pats = sorted(t["pattern"].unique())
-    subjects = list(last)
+    subjects = list(shown)
     fig = Figure(figsize=(10, 4.0))
     FigureCanvasAgg(fig)
     ax = fig.add_subplot(1, 1, 1)
     width = 0.8 / max(1, len(subjects))
     x = np.arange(len(pats))
     for i, s in enumerate(subjects):
-        tab = table6(trials, s, last[s], rows=("(I,III)",))
+        tab = table6(trials, s, shown[s], rows=("(I,III)",))
         ax.bar(x + (i - (len(subjects) - 1) / 2) * width,
                [tab.loc["(I,III)"].get(p, np.nan) for p in pats], width,
-               label=f"{s} (session {last[s]})")
+               label=f"{s} (session {shown[s]})")
     ax.set_xticks(x, [str(p) for p in pats])
     ax.set_xlabel("pattern")
     ax.set_ylabel("proof success ratio (I,III) [%]")
@@ -144,21 +174,52 @@ def _pattern_figure(trials: pd.DataFrame, last: dict[str, int], path: Path) -> P
     return path
 
 
-_METHODS = (
-    "Patterns: state (thumb, index, other three fingers), each 0 relaxed, -1 extended, 1 "
-    "flexed; the ten patterns and their numbers (the paper's Fig. 3 numbering as fixed in "
-    "models/patterns.py) are listed below. Each session records five groups; a group is one "
-    "5-s recording of every pattern at 100 Hz (relax, contract, hold, relax). Threshold data: "
-    "the span from the first to the last sample in which any channel reaches the threshold "
-    "(0.5 V); Transient data: its first and last L = 25 samples; Steady data: the Threshold "
-    "data without them; the relaxation of clustering II is the Raw data of the relaxation "
-    "recordings. The SVM (RBF kernel, one-vs-one) classifies each sample from its six "
-    "electrode amplitudes (V). Training: clustering I (Threshold data, nine patterns) and II "
-    "(Steady data, ten patterns) of groups 1-4, C and gamma chosen by leave-one-group-out "
-    "grid search over 2^2..2^8 x 2^-4..2^2 (gamma in V^-2); (I) and (II) are the training "
-    "success ratios. Proof on group 5, never used in training: III its Threshold data, IV its "
-    "Transient data. A success ratio is the share of a pattern's samples classified as that "
-    "pattern.")
+def _methods(search: list[int], fit: list[int | None], cells_i: int, cells_ii: int) -> str:
+    """The methods paragraph; ``search`` and ``fit`` are the distinct ``search_max_samples``
+    and ``fit_max_samples`` of the protocol(s), ``cells_*`` the (pattern, group) cells of the
+    two training clusterings."""
+    def per_cell(n: int) -> str:
+        return (f"{n} samples, i.e. {n // max(1, cells_i)} per (pattern, group) cell of "
+                f"clustering I ({cells_i} cells) and {n // max(1, cells_ii)} per cell of "
+                f"clustering II ({cells_ii} cells)")
+
+    search_text = " / ".join(per_cell(n) for n in search)
+    fit_text = " / ".join("every training sample" if n is None else
+                          f"at most {n} training samples spread evenly over the (pattern, "
+                          "group) cells" for n in fit)
+    return (
+        "Patterns: state (thumb, index, other three fingers), each 0 relaxed, -1 extended, 1 "
+        "flexed; the ten patterns and their numbers (the paper's Fig. 3 numbering as fixed in "
+        "models/patterns.py) are listed below. Each session records five groups; a group is "
+        "one 5-s recording of every pattern at 100 Hz (relax, contract, hold, relax). "
+        "Threshold data: the span from the first to the last sample in which any channel "
+        "reaches the threshold (0.5 V); Transient data: its first and last L = 25 samples; "
+        "Steady data: the Threshold data without them; the relaxation of clustering II is the "
+        "Raw data of the relaxation recordings. The SVM (RBF kernel, one-vs-one) classifies "
+        "each sample from its six electrode amplitudes (V). Training: clustering I (Threshold "
+        "data, nine patterns) and II (Steady data, ten patterns) of groups 1-4, C and gamma "
+        "chosen by leave-one-group-out grid search over 2^2..2^8 x 2^-4..2^2 (gamma in V^-2) "
+        f"on an even subsample of the training samples, at most {search_text}; the chosen "
+        f"SVM is then fitted on {fit_text}. (I) and (II) are the training success ratios on "
+        "exactly the samples the SVM was fitted on. Proof on group 5, never used in the grid "
+        "search or the fit: III its Threshold data, IV its Transient data, every sample. A "
+        "success ratio is the share of a pattern's samples classified as that pattern.")
+
+
+def _svm_specs(protocol: dict, session: str) -> list[MotionPatternSvmTrial]:
+    """The ``motion-pattern-svm`` trial specs of a stored protocol, defaults filled in."""
+    out = []
+    for b in protocol.get("blocks", []):
+        for i, t in enumerate(b.get("trials", [])):
+            if t.get("kind") != _KIND:
+                continue
+            try:
+                out.append(MotionPatternSvmTrial.model_validate(t))
+            except ValueError as exc:
+                raise AnalysisError(f"session {session!r}: the stored protocol's block "
+                                    f"{b.get('id')!r} trial {i} is not a valid {_KIND!r} trial "
+                                    f"({exc})") from None
+    return out
 
 
 def write_patterns_report(store_path: str | Path, out_dir: str | Path) -> Path:
@@ -173,10 +234,18 @@ def write_patterns_report(store_path: str | Path, out_dir: str | Path) -> Path:
     out = Path(out_dir)
     with StoreReader(store_path) as reader:
         sessions, trials, attempts = study_tables(reader, store_path)
-    svm = _svm_rows(trials[trials["protocol"] == PROTOCOL_ID]) if len(trials) else trials
-    if svm.empty:
-        raise AnalysisError(f"store {str(store_path)!r} has no completed {_KIND!r} trial to "
-                            "report")
+        svm = _svm_rows(trials[trials["protocol"] == PROTOCOL_ID]) if len(trials) else trials
+        if svm.empty:
+            raise AnalysisError(f"store {str(store_path)!r} has no completed {_KIND!r} trial "
+                                "to report")
+        specs = [spec for name in dict.fromkeys(svm["session"])
+                 for spec in _svm_specs(session_protocol(reader, name), name)]
+    wanted = sorted({spec.table6_session for spec in specs})
+    if len(wanted) != 1:
+        raise AnalysisError(f"store {str(store_path)!r}: the {_KIND!r} trials ask for different "
+                            f"table6_session values {wanted}; the report shows one session, so "
+                            "give every trial the same table6_session")
+    wanted_session = wanted[0]
     if svm["session"].nunique() > 1:          # several runs in one store: keep them apart
         svm = svm.assign(subject=svm["session"] + "/" + svm["subject"])
     figs = out / "figures"
@@ -184,22 +253,33 @@ def write_patterns_report(store_path: str | Path, out_dir: str | Path) -> Path:
     from models.patterns import PATTERNS
 
     subjects = list(dict.fromkeys(svm["subject"]))
-    last = {s: int(svm[svm["subject"] == s]["session_index"].max()) for s in subjects}
+    chosen_sessions = {s: table6_session(svm, s, wanted_session) for s in subjects}
+    shown = {s: k for s, (k, _) in chosen_sessions.items()}
+    cells = {c: len(set(svm[svm["training"] == c]["pattern"])) for c in ("I", "II")}
+    n_train = max(len(spec.train_groups) for spec in specs)
+    methods = _methods(sorted({spec.search_max_samples for spec in specs}),
+                       sorted({spec.fit_max_samples for spec in specs},
+                              key=lambda n: math.inf if n is None else n),
+                       cells["I"] * n_train, cells["II"] * n_train)
     blocks: list[Block] = [heading(1, "Report: hand motion-pattern recognition with an SVM")]
     blocks += header_blocks(sessions, svm, attempts)
-    blocks += [heading(2, "Methods"), paragraph(_METHODS)]
+    blocks += [heading(2, "Methods"), paragraph(methods)]
     pats = sorted(svm["pattern"].unique())
     blocks.append(Block("table", text="The patterns (state: thumb, index, other three)",
                         header=["pattern"] + [str(p) for p in pats],
                         rows=[["state"] + [str(PATTERNS[p]) for p in pats]]))
-    blocks.append(heading(2, "Success ratios of the last session (Table 6 layout)"))
+    blocks.append(heading(2, f"Success ratios of session {wanted_session} (Table 6 layout)"))
+    blocks.append(paragraph(f"The paper's Table 6 gives the 5th session; this report shows "
+                            f"session {wanted_session} (table6_session of the "
+                            f"{_KIND} step)."))
     for s in subjects:
-        tab = table6(svm, s, last[s])
-        blocks.append(_table_block(tab, f"Subject {s}, session {last[s]}: success ratios (%)",
+        k, note = chosen_sessions[s]
+        tab = table6(svm, s, k)
+        blocks.append(_table_block(tab, f"Subject {s}, session {k}: success ratios (%){note}",
                                    "row"))
-        trans = table6(svm, s, last[s], rows=TRANSIENT_ROWS)
-        blocks.append(_table_block(trans, f"Subject {s}, session {last[s]}: proof on the "
-                                   "Transient data (clustering IV, %)", "row"))
+        trans = table6(svm, s, k, rows=TRANSIENT_ROWS)
+        blocks.append(_table_block(trans, f"Subject {s}, session {k}: proof on the "
+                                   f"Transient data (clustering IV, %){note}", "row"))
     means = session_means(svm)
     blocks.append(heading(2, "Across sessions"))
     blocks.append(paragraph("Mean success ratio over the patterns (each pattern weighted "
@@ -225,10 +305,10 @@ def write_patterns_report(store_path: str | Path, out_dir: str | Path) -> Path:
     blocks.append(Block("figure", src="figures/learning_curve.png", alt="learning curve",
                         text="Fig. 6a: training and proof success ratios over the sessions "
                         "(mean over patterns)."))
-    _pattern_figure(svm, last, figs / "proof_by_pattern.png")
+    _pattern_figure(svm, shown, figs / "proof_by_pattern.png")
     blocks.append(Block("figure", src="figures/proof_by_pattern.png", alt="proof by pattern",
-                        text="Proof success ratio (I,III) per pattern, last session of each "
-                        "subject."))
+                        text="Proof success ratio (I,III) per pattern, the session of each "
+                        "subject shown in the Table 6 layout above."))
     cols = ["subject"] + PATTERN_COLUMNS
     svm[cols].to_csv(out / "success_ratios.csv", index=False, float_format=TABLE_FLOAT_FORMAT,
                      na_rep="", lineterminator="\n")

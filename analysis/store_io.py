@@ -275,7 +275,7 @@ KIND_ROWS["motion-pattern-svm"] = _pattern_rows
 #: fills its slot).
 ESF_COLUMNS = ["object", "condition", "repetition", "grasp_type", "target_grade", "weight_g",
                "success", "outcome", "closure", "hold_torque_nm", "peak_torque_nm",
-               "coded_grade", "slip_after_s", "duration_s"]
+               "coded_grade", "slip_after_s", "duration_s", "closed_by_subject"]
 
 
 def _esf_rows(reader: StoreReader, attempt: dict[str, Any],

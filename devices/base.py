@@ -80,11 +80,23 @@ class Device(ABC):
         self.command_clock: Callable[[], float] | None = None
         #: commands not sent because they came sooner than ``min_command_interval_s``
         self.rate_limited = 0
+        #: set by an emergency stop: every command is refused until it is released; only the
+        #: safe state (and commands that lower the output) still reach the device
+        self.commands_blocked = False
+        self.blocked_commands = 0
         self._last_command_s: dict[Any, float] = {}
 
-    def _command_allowed(self, interval_s: float, key: Any = None) -> bool:
-        """The command rate limit: False (and counted) if a command on ``key`` was sent less
-        than ``interval_s`` ago; 0 means no limit. Safe-state commands never ask."""
+    def _command_allowed(self, interval_s: float, key: Any = None, *,
+                         lowers: bool = False) -> bool:
+        """The stop latch and the command rate limit: False (and counted) while the device is
+        blocked, or if a command on ``key`` was sent less than ``interval_s`` ago (0: no
+        limit). A command that only lowers the output (``lowers``: off, zero force, stop) is
+        never held back; safe-state commands never ask."""
+        if lowers:
+            return True
+        if self.commands_blocked:
+            self.blocked_commands += 1
+            return False
         if interval_s <= 0.0:
             return True
         now = self.command_clock() if self.command_clock is not None else time.monotonic()
@@ -177,7 +189,8 @@ class HandActuator(Device):
         if len(safe) != self.n_joints:
             raise DeviceError(f"{self.role}: joint velocity command has {len(safe)} values; "
                               f"expected {self.n_joints} (one per joint)")
-        if not self._command_allowed(self.limits.min_command_interval_s):
+        if not self._command_allowed(self.limits.min_command_interval_s,
+                                     lowers=not any(safe)):
             return self._sent_velocity
         self._write_joint_velocity(safe)
         self._sent_velocity = safe
@@ -228,7 +241,8 @@ class GloveActuator(Device):
             safe = self.limits.clip_forces(forces_n)
         except (TypeError, ValueError):
             raise DeviceError(f"{self.role}: finger forces {forces_n!r} are not numbers") from None
-        if not self._command_allowed(self.limits.min_command_interval_s):
+        lowers = all(f <= g for f, g in zip(safe, self._sent_forces))
+        if not self._command_allowed(self.limits.min_command_interval_s, lowers=lowers):
             return self._sent_forces
         self._write_forces(safe)
         self._sent_forces = safe
@@ -258,7 +272,7 @@ class VibrotactileActuator(Device):
     def vibrate(self, on_s: float) -> float:
         """Vibrate for ``on_s`` seconds (clipped to the limits); return what was sent."""
         safe = self.limits.clip_on_duration(on_s)
-        if not self._command_allowed(self.limits.min_command_interval_s):
+        if not self._command_allowed(self.limits.min_command_interval_s, lowers=safe == 0.0):
             return 0.0
         self._write_vibrate(safe)
         return safe
@@ -371,6 +385,10 @@ class GripperOutput(Device):
         if not np.isfinite(t):
             raise DeviceError(f"{self.role}: gripper command time {t_s!r} is not a finite "
                               "number of seconds")
+        if self.commands_blocked and name == "close":      # a stop: nothing closes the gripper
+            self.blocked_commands += 1
+            self.log.append((t, name, "stopped"))
+            return False
         if not self.limits.allows(t, self._last_sent_s):
             self.log.append((t, name, "rate-limited"))
             logger.info("%s: %r at %.3f s not sent: %.3f s after the last command (limit "
@@ -467,7 +485,8 @@ class ElectrotactileStimulator(Device):
         was sent (an unknown channel is a :class:`DeviceError`)."""
         i = _channel_index(self.role, self.channels, channel)
         cmd = self.limits.clip(i, frequency_hz, duty, current_ma, voltage_v)
-        if not self._command_allowed(self.limits.min_command_interval_s, key=i):
+        if not self._command_allowed(self.limits.min_command_interval_s, key=i,
+                                     lowers=cmd.frequency_hz == 0.0):
             return self.state[i]
         self._write_channel(cmd)
         self.state[i] = cmd
@@ -543,6 +562,9 @@ class ProstheticHand(Device):
         if grasp_type not in PROSTHESIS_GRASP_TYPES:
             raise DeviceError(f"{self.role}: unknown grasp type {grasp_type!r}; expected one of "
                               f"{', '.join(PROSTHESIS_GRASP_TYPES)}")
+        if self.commands_blocked:                          # an emergency stop holds the hand
+            self.blocked_commands += 1
+            return
         self._write_preshape(grasp_type)
 
     def close_fingers(self, torques_nm: "list[float] | tuple[float, ...]") -> list[float]:
@@ -557,7 +579,8 @@ class ProstheticHand(Device):
         except (TypeError, ValueError):
             raise DeviceError(f"{self.role}: closing forces {torques_nm!r} are not numbers") \
                 from None
-        if not self._command_allowed(self.limits.min_command_interval_s):
+        lowers = all(t <= u for t, u in zip(safe, self._sent_close))
+        if not self._command_allowed(self.limits.min_command_interval_s, lowers=lowers):
             return self._sent_close
         self._write_close(safe)
         self._sent_close = safe
@@ -568,10 +591,17 @@ class ProstheticHand(Device):
         opens the connection."""
         self._write_open_hand()
 
+    #: what :meth:`safe_state` does: "hold" takes the closing force off every motor and keeps
+    #: the posture (an object in the hand is not dropped); "open" opens the hand
+    safe_mode: str = "hold"
+
     def safe_state(self) -> None:
-        """No closing force on any motor; the posture is held."""
+        """No closing force on any motor; the posture is held (``safe_mode = "hold"``) or the
+        hand opens (``"open"``), as the session script configures it."""
         self._sent_close = [0.0] * len(self.motors)
         self._write_close(list(self._sent_close))
+        if self.safe_mode == "open":
+            self._write_open_hand()
 
     @abstractmethod
     def _write_preshape(self, grasp_type: str) -> None:

@@ -6,6 +6,7 @@ from a protocol: a protocol can ask for anything, the device sends only what the
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -66,6 +67,11 @@ class VibrationLimits:
         check_interval(self)
         if not (math.isfinite(self.max_on_s) and self.max_on_s > 0):
             raise ValueError(f"max_on_s must be a positive number; got {self.max_on_s!r}")
+
+    def with_period(self, period_s: float) -> "VibrationLimits":
+        """These limits with the on-time cap no longer than ``period_s`` (a protocol's cue
+        period may only make the cap stricter); the other limits kept."""
+        return dataclasses.replace(self, max_on_s=min(self.max_on_s, float(period_s)))
 
     def clip_on_duration(self, on_s: float) -> float:
         on = float(on_s)

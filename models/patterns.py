@@ -78,11 +78,12 @@ from __future__ import annotations
 import itertools
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import sklearn
-from sklearn.svm import SVC
+
+if TYPE_CHECKING:                      # scikit-learn is imported by the functions that fit
+    from sklearn.svm import SVC
 
 __all__ = [
     "DOFS",
@@ -94,6 +95,8 @@ __all__ = [
     "RELAXATION",
     "SVM_C_EXPONENTS",
     "SVM_GAMMA_EXPONENTS",
+    "SEARCH_MAX_SAMPLES",
+    "FIT_MAX_SAMPLES",
     "PatternError",
     "pattern_state",
     "pattern_number",
@@ -118,6 +121,17 @@ USED_PATTERNS: tuple[int, ...] = (1, 2, 7, 9, 10, 15, 19, 24, 26, 27)
 SVM_C_EXPONENTS: tuple[int, ...] = tuple(range(2, 9))
 #: log2 of the gamma grid, 2^-4 .. 2^2, gamma in V^-2 (paper section 4.1).
 SVM_GAMMA_EXPONENTS: tuple[int, ...] = tuple(range(-4, 3))
+#: Default size of the grid search's even subsample of the training samples: 600 gives
+#: 600 // 36 = 16 samples to each (pattern, group) cell of clustering I (nine patterns x four
+#: groups) and 600 // 40 = 15 to each cell of clustering II (ten patterns x four groups), i.e.
+#: 45 to 48 training samples per pattern in each leave-one-group-out fold. The search is most
+#: of a session's computing time (49 pairs x 4 folds x 2 clusterings); 600 keeps a simulated
+#: session above 100 x real time. ``protocols.schema.MotionPatternSvmTrial`` takes its
+#: default from here.
+SEARCH_MAX_SAMPLES = 600
+#: Default number of training samples the chosen SVM is fitted on, spread evenly over the
+#: (pattern, group) cells (about a third of a session's four training groups).
+FIT_MAX_SAMPLES = 4000
 
 _FIXED: dict[int, tuple[int, int, int]] = {
     1: (0, 0, 0), 2: (1, 0, 0), 7: (-1, 0, 0), 9: (0, 1, 1), 10: (0, -1, 0), 15: (0, 0, 1),
@@ -242,6 +256,8 @@ def split_recording(x: Any, threshold_v: float = 0.5, transient_samples: int = 2
 
 def make_svm(C: float = 2.0**6, gamma: float = 2.0**-3) -> SVC:
     """The paper's classifier: RBF-kernel SVC, one-vs-one (n (n - 1) / 2 binary machines)."""
+    from sklearn.svm import SVC
+
     return SVC(kernel="rbf", C=C, gamma=gamma, decision_function_shape="ovo")
 
 
@@ -267,6 +283,8 @@ def _cv_scores(X: np.ndarray, y: np.ndarray, groups: np.ndarray, cs: Sequence[fl
     The same numbers as ``GridSearchCV(make_svm(), {"C": cs, "gamma": gammas},
     cv=LeaveOneGroupOut())``'s ``mean_test_score``, without its per-fit scoring overhead.
     """
+    import sklearn
+
     folds = [(groups != g, groups == g) for g in np.unique(groups)]
     out = np.zeros((len(cs), len(gammas)))
     with sklearn.config_context(assume_finite=True, skip_parameter_validation=True):
@@ -285,8 +303,9 @@ def _cv_scores(X: np.ndarray, y: np.ndarray, groups: np.ndarray, cs: Sequence[fl
 def fit_pattern_svm(X: Any, y: Any, groups: Any, *,
                     c_exponents: Sequence[int] = SVM_C_EXPONENTS,
                     gamma_exponents: Sequence[int] = SVM_GAMMA_EXPONENTS,
-                    search_max_samples: int = 600, fit_max_samples: int | None = 4000,
-                    n_jobs: int | None = None) -> tuple[SVC, dict[str, Any]]:
+                    search_max_samples: int = SEARCH_MAX_SAMPLES,
+                    fit_max_samples: int | None = FIT_MAX_SAMPLES,
+                    ) -> tuple[SVC, dict[str, Any], np.ndarray]:
     """Choose C and gamma by grid search, then fit the SVM.
 
     The search is a leave-one-group-out cross-validation (one group = one repetition of every
@@ -294,7 +313,8 @@ def fit_pattern_svm(X: Any, y: Any, groups: Any, *,
     ``(2^c, 2^g)``, on an even subsample of at most ``search_max_samples`` samples spread
     over the (class, group) cells. Ties go to the smaller C, then the smaller gamma. The chosen
     pair is fitted on at most ``fit_max_samples`` samples spread the same way (every sample
-    when None).
+    when None); their indices are returned, so that a training success ratio can be measured
+    on exactly the samples the SVM was fitted on.
 
     Parameters
     ----------
@@ -304,6 +324,12 @@ def fit_pattern_svm(X: Any, y: Any, groups: Any, *,
         Pattern numbers.
     groups : array (n_samples,)
         Repetition (group) of each sample; at least two distinct values.
+    c_exponents, gamma_exponents : sequence of int
+        The grid, log2 of C and of gamma (V^-2); default the paper's.
+    search_max_samples : int, default :data:`SEARCH_MAX_SAMPLES`
+        Size of the grid search's subsample.
+    fit_max_samples : int or None, default :data:`FIT_MAX_SAMPLES`
+        Size of the fitting subsample; None fits on every sample.
 
     Returns
     -------
@@ -312,6 +338,8 @@ def fit_pattern_svm(X: Any, y: Any, groups: Any, *,
     info : dict
         ``C, gamma, log2_C, log2_gamma, cv_accuracy, n_search, n_fit, n_classes,
         n_binary_classifiers``.
+    fitted : array of int
+        Increasing indices into ``X`` of the samples ``svm`` was fitted on.
     """
     X = np.asarray(X, dtype=float)
     y = np.asarray(y)
@@ -344,7 +372,7 @@ def fit_pattern_svm(X: Any, y: Any, groups: Any, *,
                  "log2_gamma": float(np.log2(params["gamma"])),
                  "cv_accuracy": float(flat[best]), "n_search": int(len(sub)),
                  "n_fit": int(len(fit_idx)), "n_classes": n,
-                 "n_binary_classifiers": n * (n - 1) // 2}
+                 "n_binary_classifiers": n * (n - 1) // 2}, fit_idx
 
 
 def success_ratios(y_true: Any, y_pred: Any,

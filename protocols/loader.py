@@ -370,6 +370,11 @@ def _check_esf(p: Protocol, path: str | Path) -> None:
     condition NESF, WESF or WVM (key or block factor)."""
     e = p.esf
     if e is not None:
+        if e.display is None:
+            raise ProtocolError("esf.display: no display role given; the ESF grasp trial cues "
+                                "the subject (preshape, close, lift, release) and shows the "
+                                "condition on a display, so [esf] needs display = \"<role>\" "
+                                "naming a role of kind 'display'", path)
         for key, role, kind in (("esf.hand", e.hand, "prosthetic-hand"),
                                 ("esf.stimulator", e.stimulator, "stimulator"),
                                 ("esf.vibration", e.vibration, "vibration-motors"),

@@ -12,6 +12,9 @@ from typing import Annotated, Literal, Union
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from models.patterns import FIT_MAX_SAMPLES as _FIT_MAX_SAMPLES
+from models.patterns import SEARCH_MAX_SAMPLES as _SEARCH_MAX_SAMPLES
+
 __all__ = [
     "MotionPatternCalibrationTrial",
     "MotionPatternSvmTrial",
@@ -616,9 +619,9 @@ class AssistGraspTrial(Frozen):
 
 class GestureCalibrationTrial(Frozen):
     """Training recording (paper 003, III): each gesture prompted ``repetitions`` times, the
-    samples of each hold recorded with the gesture's label, a stratified ``test_fraction`` held
-    out, the ELM fitted on the rest and saved with the session; train and test accuracy are
-    reported."""
+    samples of each hold recorded with the gesture's label, ``ceil(test_fraction *
+    repetitions)`` whole repetitions held out, the ELM fitted on the rest and saved with the
+    session; train and test accuracy are reported."""
 
     kind: Literal["gesture-calibration"]
     instruction: str = "Make each gesture shown on the screen and hold it until it changes."
@@ -681,7 +684,10 @@ class MotionPatternSvmTrial(Frozen):
     data) of ``train_groups`` train one RBF SVM each (one-vs-one), C = 2^c and gamma = 2^g
     (V^-2) chosen by leave-one-group-out grid search over ``c_exponents`` x
     ``gamma_exponents``; the proof uses the Threshold data (III) and the Transient data (IV) of
-    ``proof_group``, which no training step sees.
+    ``proof_group``, which no training step sees. ``search_max_samples`` and
+    ``fit_max_samples`` default to ``models.patterns.SEARCH_MAX_SAMPLES`` and
+    ``FIT_MAX_SAMPLES``. ``table6_session`` is the recording session (1-based, over the
+    schedule) the report shows in the layout of the paper's Table 6 (the paper's is the 5th).
     """
 
     kind: Literal["motion-pattern-svm"]
@@ -691,8 +697,9 @@ class MotionPatternSvmTrial(Frozen):
     transient_samples: Annotated[int, Field(ge=0)] = 25
     c_exponents: list[int] = Field(default_factory=lambda: list(range(2, 9)), min_length=1)
     gamma_exponents: list[int] = Field(default_factory=lambda: list(range(-4, 3)), min_length=1)
-    search_max_samples: Annotated[int, Field(ge=20)] = 240
-    fit_max_samples: Annotated[int, Field(ge=20)] | None = 4000
+    search_max_samples: Annotated[int, Field(ge=20)] = _SEARCH_MAX_SAMPLES
+    fit_max_samples: Annotated[int, Field(ge=20)] | None = _FIT_MAX_SAMPLES
+    table6_session: PositiveInt = 5
 
     @model_validator(mode="after")
     def _groups(self) -> "MotionPatternSvmTrial":

@@ -224,9 +224,10 @@ def _cmd_devices(args: argparse.Namespace) -> int:
 def _cmd_devices_check(args: argparse.Namespace) -> int:
     from sessions.device_check import check_session_devices
 
-    if not args.seconds > 0:
-        raise SystemExit(f"handlab: error: --seconds: expected a positive number; got "
-                         f"{args.seconds}")
+    if not (math.isfinite(args.seconds) and args.seconds > 0):
+        print(f"handlab: error: --seconds: expected a positive number of seconds; got "
+              f"{args.seconds}", file=sys.stderr)
+        return 2
     res = check_session_devices(args.session, args.seconds)
     if args.json:
         print(json.dumps(res, indent=2))
@@ -237,14 +238,18 @@ def _cmd_devices_check(args: argparse.Namespace) -> int:
             print(head + "simulated, nothing to check")
         elif not e["ok"]:
             print(head + "PROBLEM: " + e["problem"])
-        elif "samples" in e:
-            line = (f"ok, {e['rate_hz']:.1f} Hz measured (nominal {e['nominal_hz']:g} Hz), "
-                    f"{e['samples']} samples, {e['gaps']} gaps")
-            if "battery_percent" in e:
-                line += f", battery {e['battery_percent']} %"
-            print(head + line)
         else:
-            print(head + "ok, " + str(e.get("answered", "answered")))
+            parts = []
+            if "samples" in e:
+                rate = e.get("rate_hz")
+                measured = "no rate" if rate is None else f"{rate:.1f} Hz measured"
+                parts.append(f"{measured} (nominal {e['nominal_hz']:g} Hz), {e['samples']} "
+                             f"samples, {e['gaps']} gaps")
+            if "battery_percent" in e:
+                parts.append(f"battery {e['battery_percent']} %")
+            if e.get("answered"):
+                parts.append(str(e["answered"]))
+            print(head + "ok" + "".join(", " + p for p in parts))
     print("all devices ok" if res["ok"] else "some devices have problems (see above)")
     return 0 if res["ok"] else 1
 
@@ -273,6 +278,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                         format="%(levelname)s %(name)s: %(message)s")
     from protocols.errors import ProtocolError
     from sessions.runner import RunError
+    from devices.base import DeviceError
     from sessions.store import StoreError
 
     try:
@@ -285,7 +291,7 @@ def main(argv: Sequence[str] | None = None) -> int:
               "progress is kept as aborted. Resume with: handlab run SESSION --resume",
               file=sys.stderr)
         return 130
-    except StoreError as exc:
+    except (StoreError, DeviceError) as exc:
         print(f"handlab: error: {exc}", file=sys.stderr)
         return 1
     except ValueError as exc:  # StatsError, AnalysisError and other bad input

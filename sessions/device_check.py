@@ -76,8 +76,25 @@ def _check_actuator(device: Any) -> dict[str, Any]:
     try:
         device.safe_state()
     except Exception as exc:  # report it; the other devices are still checked
-        return {"ok": False, "problem": f"did not answer a harmless command: {exc}"}
-    return {"ok": True, "answered": "safe-state command"}
+        return {"ok": False, "problem": f"did not take a harmless command: {exc}"}
+    return {"ok": True, "answered": "safe-state command sent (this device does not "
+                                    "acknowledge commands)"}
+
+
+def _from_serial_check(res: dict[str, Any]) -> dict[str, Any]:
+    """A serial driver's own ``check()`` result in this report's terms (``nominal_hz``,
+    ``problem``, ``answered``), its own keys kept."""
+    out = dict(res)
+    if "expected_rate_hz" in out:
+        out["nominal_hz"] = out["expected_rate_hz"]
+    if out.get("errors"):
+        out["problem"] = "; ".join(out["errors"])
+    elif not out.get("ok"):
+        out["problem"] = "did not pass its check"
+    if out.get("actuator_answered"):
+        out["answered"] = (f"answered '{out['harmless_command']}' in "
+                           f"{out['command_reply_ms']:.1f} ms")
+    return out
 
 
 def check_session_devices(session_path: str | Path, seconds: float = 3.0) -> dict[str, Any]:
@@ -133,7 +150,7 @@ def check_session_devices(session_path: str | Path, seconds: float = 3.0) -> dic
 def _check_device(device: Any, seconds: float) -> dict[str, Any]:
     own = getattr(device, "check", None)
     if callable(own):                           # serial drivers know their own handshake
-        return dict(own(seconds))
+        return _from_serial_check(own(seconds))
     if isinstance(device, InputDevice):
         res = _check_input(device, seconds)
     else:

@@ -1,6 +1,6 @@
 """Real drivers for a session's bindings.
 
-:func:`build_device` turns one ``[devices]`` binding into the role device the protocol asks
+:class:`DriverFactory` turns each ``[devices]`` binding into the role device the protocol asks
 for. The roles of one Myo armband (EMG, IMU and its vibration motor) share a single
 connection: bindings naming the same armband (``address`` or ``name``) get role views of one
 :class:`devices.myo_ble.MyoArmband`.
@@ -16,7 +16,7 @@ from typing import Any
 
 from devices.base import Device, DeviceError
 
-__all__ = ["DriverFactory", "build_device", "BLE_BACKENDS"]
+__all__ = ["DriverFactory", "BLE_BACKENDS"]
 
 #: bleak backends for the Myo driver: ``{"client": cls, "scanner": cls}``. Empty means the
 #: platform's own (BlueZ, CoreBluetooth, WinRT); the test suite installs a simulated armband.
@@ -26,15 +26,18 @@ BLE_BACKENDS: dict[str, type] = {}
 class DriverFactory:
     """Builds the real devices of one session, sharing connections where the hardware does."""
 
-    def __init__(self, clock: Callable[[], float]) -> None:
+    def __init__(self, clock: Callable[[], float], *, grades: "tuple | None" = None) -> None:
         self.clock = clock
+        #: the protocol's stimulation grade table for drivers that code grades (None: the
+        #: driver's default, Table 1 of paper 001)
+        self.grades = grades
         self._armbands: dict[tuple[str | None, str | None], Any] = {}
 
     def build(self, role: str, spec: Any, binding: Any, limits: Any) -> Device:
         """The device for ``role`` (protocol role ``spec``) bound by ``binding``."""
         if binding.driver == "myo":
             return self._myo_role(role, spec, binding, limits)
-        return _serial_device(role, spec, binding, limits, self.clock)
+        return _serial_device(role, spec, binding, limits, self.clock, grades=self.grades)
 
     def _myo_role(self, role: str, spec: Any, binding: Any, limits: Any) -> Device:
         from devices.myo_ble import MyoArmband
@@ -58,21 +61,16 @@ class DriverFactory:
         elif spec.kind == "imu":
             view = arm.imu
         else:
+            from devices.safety import VibrationLimits
+
             view = arm.vibration
-            if limits is not None:
-                view.limits = limits
+            view.limits = (limits or VibrationLimits()).with_period(spec.period_s)
         view.role = role
         return view
 
 
-def build_device(role: str, spec: Any, binding: Any, limits: Any,
-                 clock: Callable[[], float]) -> Device:
-    """One real device (see :class:`DriverFactory` for sharing an armband between roles)."""
-    return DriverFactory(clock).build(role, spec, binding, limits)
-
-
 def _serial_device(role: str, spec: Any, binding: Any, limits: Any,
-                   clock: Callable[[], float]) -> Device:
+                   clock: Callable[[], float], grades: "tuple | None" = None) -> Device:
     """A serial driver of :mod:`devices.serial` for ``role``, configured from the protocol's
     role (channels, fingers, rates) and the binding (port, link, limits, safe state)."""
     from devices.safety import VibrationLimits
@@ -91,10 +89,11 @@ def _serial_device(role: str, spec: Any, binding: Any, limits: Any,
     elif kind == "stimulator":
         kw.update(channels=list(spec.channels), current_ma=spec.current_ma,
                   voltage_v=spec.voltage_v)
+        if grades is not None:
+            kw["grades"] = grades
     elif kind == "vibrotactile":
         # the protocol's cue period may only make the on-time cap stricter
-        cap = limits if limits is not None else VibrationLimits()
-        kw["limits"] = VibrationLimits(min(cap.max_on_s, spec.period_s))
+        kw["limits"] = (limits or VibrationLimits()).with_period(spec.period_s)
     elif kind == "hand":
         kw["n_joints"] = len(spec.fingers) * spec.joints_per_finger
         if spec.force_sensors:

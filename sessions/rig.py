@@ -56,8 +56,13 @@ class SessionRig:
         self._clock: Any = None
         self.max_lateness_s = safety.max_lateness_s if safety is not None else 0.1
         self._silence_default = safety.input_silence_s if safety is not None else None
-        self._factory = DriverFactory(self.now)
-        self.estop = EmergencyStop(self.safe_state)
+        from protocols.kinds.esf import esf_grade_table
+
+        #: the protocol's [[esf.grades]] table (None without [esf]), built once for every
+        #: device that codes grades and for the simulated subject
+        self.esf_grades = esf_grade_table(getattr(protocol, "esf", None))
+        self._factory = DriverFactory(self.now, grades=self.esf_grades)
+        self.estop = EmergencyStop(self.safe_state, self.block_commands)
         self.devices: dict[str, Device] = {}
         self.limits: dict[str, Any] = {}
         for role, spec in protocol.roles.items():
@@ -135,6 +140,11 @@ class SessionRig:
         """The session script's limits for ``role``, or the driver's default."""
         return self.limits.get(role) or default
 
+    def block_commands(self, blocked: bool) -> None:
+        """Latch (True) or release every device's commands (the emergency stop's latch)."""
+        for d in self.devices.values():
+            d.commands_blocked = blocked
+
     def check_inputs(self) -> None:
         """The input watchdog: if a real input device has delivered nothing for longer than its
         allowed silence, every actuator goes to its safe state and the trial fails."""
@@ -167,8 +177,8 @@ class SessionRig:
                            self._limits(role, HandLimits()), spec.force_rate_hz)
         if isinstance(spec, VibrotactileRole):
             # the protocol's cue period may only make the on-time cap stricter
-            cap = self._limits(role, VibrationLimits())
-            return SimVibration(role, h, VibrationLimits(min(cap.max_on_s, spec.period_s)))
+            return SimVibration(role, h,
+                                self._limits(role, VibrationLimits()).with_period(spec.period_s))
         if isinstance(spec, GloveRole):
             return SimGlove(role, h, list(spec.fingers), self._limits(role, GloveLimits()))
         if isinstance(spec, ImuRole):
@@ -186,13 +196,8 @@ class SessionRig:
 
     def _build_esf(self, role: str, spec: Any) -> Device:
         """Simulated stimulator, prosthetic hand and vibration motors of the ESF study."""
-        from models.esf import grade_table
-
         h = self.holder
-        esf = self.protocol.esf
-        grades = None if esf is None else grade_table(
-            [(g.frequency_hz, g.duty, g.force_low,
-              float("inf") if g.force_high is None else g.force_high) for g in esf.grades])
+        grades = self.esf_grades
         if isinstance(spec, StimulatorRole):
             return SimStimulator(role, h, list(spec.channels),
                                  self._limits(role, StimulationLimits()), grades=grades,
@@ -201,15 +206,36 @@ class SessionRig:
             return SimProstheticHand(role, h, list(spec.motors),
                                      self._limits(role, ProstheticHandLimits()))
         return SimVibrationMotors(role, h, list(spec.motors),
-                                  self._limits(role, VibrationMotorLimits()))
+                                  self._limits(role, VibrationMotorLimits()), grades=grades)
 
     def open(self) -> None:
+        """Open every device; if one cannot be opened, close the ones already open and raise
+        its error (nothing is left holding a port or a connection)."""
+        opened: list[Device] = []
         for d in self.devices.values():
-            d.open()
+            try:
+                d.open()
+            except BaseException:
+                for o in reversed(opened):
+                    try:
+                        o.close()
+                    except Exception as exc:  # the first error is the one to report
+                        logger.error("closing %s after a failed open: %s", o.role, exc)
+                raise
+            opened.append(d)
 
     def close(self) -> None:
+        """Close every device (each goes safe first); one failure does not keep the others
+        open. Raises the first error after all were tried."""
+        first: BaseException | None = None
         for d in self.devices.values():
-            d.close()
+            try:
+                d.close()
+            except Exception as exc:
+                logger.error("closing %s failed: %s", d.role, exc)
+                first = first or exc
+        if first is not None:
+            raise first
 
     def info(self) -> dict[str, Any]:
         return {role: d.info() for role, d in self.devices.items()}
@@ -232,7 +258,7 @@ class SessionRig:
                 step_rate_hz=self.protocol.protocol.control_rate_hz, emg_rate_hz=self._emg_rate,
                 emg_channels=emg_role.channels if emg_role is not None else 6,
                 flexor_channel=esf.flexor_channel if esf is not None else 0,
-                latency_s=self.stimulator.latency_s, origin_s=origin_s)
+                latency_s=self.stimulator.latency_s, origin_s=origin_s, grades=self.esf_grades)
             return
         if self.smart_glove is not None:
             self.holder.world = SmartGloveWorld(
@@ -268,9 +294,10 @@ class SessionRig:
         if world is not None:
             world.advance(t_s)
 
-    def safe_state(self) -> None:
+    def safe_state(self) -> list[str]:
         """Every actuator to its safe state; each is tried even if another fails (input devices
-        have nothing to make safe)."""
+        have nothing to make safe). Returns what failed, one ``"role: reason"`` each (also
+        logged), so that the trial's record can say so."""
         errors = []
         for role, d in self.devices.items():
             if not isinstance(d, InputDevice):
@@ -280,6 +307,7 @@ class SessionRig:
                     errors.append(f"{role}: {exc}")
         if errors:
             logger.error("safe state failed for %s", "; ".join(errors))
+        return errors
 
     def perform(self, action: str, **data: Any) -> None:
         """What the (simulated) experimenter does when a prompt asks for it."""

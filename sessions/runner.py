@@ -13,6 +13,7 @@ from importlib import metadata
 from pathlib import Path
 from typing import Any
 
+from devices.base import DeviceError
 from devices.clock import Clock, SimulatedClock, WallClock
 from protocols.context import EmergencyStopped, Recorder, TrialContext, TrialFailed
 from protocols.kinds import kind_for
@@ -200,7 +201,13 @@ def _run_plan(store: Store, sid: int, loaded: LoadedSession, plan: list[PlanEntr
     completed = sum(1 for e in plan if e.index in done)
     failed = skipped = 0
     t_begin = clock.now()
-    rig.open()
+    try:
+        rig.open()
+    except (DeviceError, OSError) as exc:
+        store.set_session_status(sid, "interrupted")
+        raise DeviceError(f"the devices could not be opened, so no trial ran: {exc}. Check them "
+                       "with 'handlab devices check SESSION.toml'; then run again with "
+                       "--resume") from exc
     current_subject = None
     armed = rig.estop.armed()           # Ctrl-C: actuators safe at once, then ask
     armed.__enter__()
@@ -215,9 +222,14 @@ def _run_plan(store: Store, sid: int, loaded: LoadedSession, plan: list[PlanEntr
             attempts = 0
             while True:
                 attempts += 1
-                _wait_for_inputs(store, sid, rig, clock)
-                status, reason = _run_attempt(store, sid, loaded, entry, profiles, rig, clock,
-                                              prompter, models, seed, tick_times)
+                try:
+                    _wait_for_inputs(store, sid, rig, clock)
+                    status, reason = _run_attempt(store, sid, loaded, entry, profiles, rig,
+                                                  clock, prompter, models, seed, tick_times)
+                except EmergencyStopped as stop:     # between trials: nothing to mark
+                    rig.safe_state()
+                    status, reason = "stopped", f"emergency stop ({stop.source})"
+                    attempts -= 1
                 if status == "stopped":
                     answer = prompter.decide_after_stop(clock.now(), entry, reason)
                     rig.estop.clear()
@@ -263,7 +275,11 @@ def _run_plan(store: Store, sid: int, loaded: LoadedSession, plan: list[PlanEntr
         raise
     finally:
         armed.__exit__(None, None, None)
-        rig.close()
+        try:
+            rig.close()
+        except Exception as exc:  # the run's own outcome (or error) is what to report
+            logger.error("closing the devices: %s", exc)
+            store.add_event(sid, clock.now(), "device", f"closing the devices: {exc}")
     return RunSummary(store.path, loaded.model.session.id, completed, failed, aborted_before,
                       skipped, len(plan), clock.now() - t_begin)
 
@@ -309,12 +325,16 @@ def _run_attempt(store: Store, sid: int, loaded: LoadedSession, entry: PlanEntry
         outcome = kind_for(entry.kind)(ctx).run()
         summary, results = outcome.summary, outcome.results
     except TrialFailed as exc:
-        rig.safe_state()
         status, reason = "failed", exc.reason
+        unsafe = rig.safe_state()
+        if unsafe:
+            reason += f"; safe state FAILED for {'; '.join(unsafe)}"
     except KeyboardInterrupt as exc:
-        rig.safe_state()
+        unsafe = rig.safe_state()
         source = exc.source if isinstance(exc, EmergencyStopped) else "SIGINT"
-        recorder.event(clock.now(), "emergency-stop", f"{source}: actuators made safe")
+        recorder.event(clock.now(), "emergency-stop",
+                       f"{source}: actuators made safe" if not unsafe else
+                       f"{source}: safe state FAILED for {'; '.join(unsafe)}")
         store.finish_attempt(sid, aid, TrialRecord(
             status="aborted", duration_s=clock.now() - started,
             outcome={"reason": f"emergency stop ({source})"}, events=recorder.events,

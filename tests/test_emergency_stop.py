@@ -159,7 +159,10 @@ def test_console_key_outside_a_loop_stops_at_once(tmp_path: Path) -> None:
     # a line typed while no question is pending is not an answer to the next question
     _Rig.estop.clear()
     _os.write(wfd, b"skip\n")
-    time.sleep(0.05)
+    deadline = time.monotonic() + 5
+    while prompter._lines.qsize() == 0 and time.monotonic() < deadline:
+        time.sleep(0.005)                     # the reader has taken the line, unasked
+    assert prompter._lines.qsize() == 1
     answers = []
     asker = threading.Thread(target=lambda: answers.append(
         prompter.decide_after_stop(0.0, None, "emergency stop (console key)")))
@@ -169,5 +172,43 @@ def test_console_key_outside_a_loop_stops_at_once(tmp_path: Path) -> None:
         time.sleep(0.005)
     _os.write(wfd, b"stop\n")
     asker.join(5)
+    assert not asker.is_alive()
     _os.close(wfd)
     assert answers == ["stop"]
+
+
+def test_a_stop_inside_a_drivers_lock_does_not_deadlock_and_latches_commands() -> None:
+    """The main thread may hold a driver's lock when the signal lands: the stop must not make
+    the actuators safe on that thread (it would wait for itself), and from the stop on no
+    command reaches an actuator until the experimenter has decided."""
+    from devices.safety import GloveLimits
+    from devices.sim.drivers import SimGlove, WorldHolder
+    from sessions.estop import EmergencyStop
+
+    link = threading.Lock()                   # as a serial transport's queue lock
+    glove = SimGlove("glove", WorldHolder(), ["thumb", "index", "middle"], GloveLimits())
+    written = []
+    glove._write_forces = lambda f: written.append(list(f))
+
+    def safe_state():
+        with link:
+            glove.safe_state()
+
+    def block(flag):
+        glove.commands_blocked = flag
+
+    estop = EmergencyStop(safe_state, block)
+    glove.command_forces([3.0, 3.0, 3.0])
+    with link:                                # the stop lands while the lock is held
+        done = threading.Event()
+        t = threading.Thread(target=lambda: (estop.trigger("SIGINT"), done.set()))
+        t.start()
+        assert done.wait(2.0), "trigger must not wait for the driver's lock"
+        # the rest of the tick: a raise is refused, a lowering command still goes through
+        assert glove.command_forces([5.0, 5.0, 5.0]) == [3.0, 3.0, 3.0]
+        assert glove.command_forces([1.0, 1.0, 1.0]) == [1.0, 1.0, 1.0]
+    estop.wait_safe(2.0)
+    assert written == [[3.0, 3.0, 3.0], [1.0, 1.0, 1.0], [0.0, 0.0, 0.0]]
+    assert glove.blocked_commands == 1
+    estop.clear()                             # the experimenter decided: commands flow again
+    assert glove.command_forces([2.0, 2.0, 2.0]) == [2.0, 2.0, 2.0]

@@ -209,3 +209,38 @@ def test_instruction_frames_of_table_5() -> None:
     with pytest.raises(ValueError, match=r"unknown instruction 'open'; expected one of grasp, "
                                          "unclench, pinch"):
         frame_bytes("open")
+
+
+def test_the_protocol_grade_table_reaches_every_device_that_codes_grades(tmp_path) -> None:
+    """A protocol with other frequencies than Table 1: the simulated stimulator and vibration
+    motors, a real serial stimulator and the simulated subject all use its table."""
+    from devices.serial import SerialStimulator
+    from sessions.rig import SessionRig
+    from sessions.schema import SerialBinding, load_session
+    from tests.conftest import EXAMPLES, LIBRARY
+
+    proto = (LIBRARY / "esf-grasp-sets.toml").read_text()
+    for old, new in (("frequency_hz = 80\n", "frequency_hz = 70\n"),
+                     ("frequency_hz = 120\n", "frequency_hz = 100\n")):
+        assert proto.count(old) == 1
+        proto = proto.replace(old, new)
+    (tmp_path / "esf.toml").write_text(proto)
+    text = (EXAMPLES / "esf-grasp-dry-run.toml").read_text().replace(
+        '"../../protocols/library/esf-grasp-sets.toml"', f'"{tmp_path / "esf.toml"}"')
+    (tmp_path / "session.toml").write_text(text)
+    loaded = load_session(tmp_path / "session.toml")
+    rig = SessionRig(loaded.protocol.model, dict(loaded.model.devices), 1)
+    freqs = [g.frequency_hz for g in rig.esf_grades]
+    assert freqs == [2.0, 10.0, 20.0, 40.0, 70.0, 100.0]
+    assert rig.devices["stimulator"].grades == rig.esf_grades
+    assert rig.devices["vibration"].grades == rig.esf_grades
+    assert rig.devices["vibration"].set_grades([5, 6, 0]) == [70.0, 100.0, 0.0]
+    assert rig.devices["stimulator"].set_grades([0, 6, 5])[1].frequency_hz == 100.0
+    rig.start_attempt(rig.cohort(["sim-01"], 1)[0], 0, 0, 0.0)
+    assert rig.holder.world.grades == rig.esf_grades
+    # a real stimulator on a serial port (built, not opened)
+    binding = SerialBinding(driver="stimulator", port="loop://")
+    stim = rig._factory.build("stimulator", loaded.protocol.model.roles["stimulator"], binding,
+                              StimulationLimits())
+    assert isinstance(stim, SerialStimulator) and stim.grades == rig.esf_grades
+    assert SerialStimulator("loop://").grades == GRADES          # default: Table 1

@@ -59,7 +59,8 @@ def test_every_planned_grasp_has_one_row(esf_run: dict) -> None:
     t = esf_run["trials"]
     assert esf_run["summary"].completed == len(plan) and esf_run["summary"].failed == 0
     for col in ("subject", "object", "condition", "repetition", "success", "status",
-                "duration_s", "grasp_type", "target_grade", "coded_grade", "peak_torque_nm"):
+                "duration_s", "grasp_type", "target_grade", "coded_grade", "peak_torque_nm",
+                "closed_by_subject"):
         assert col in t.columns, col
     planned = {(e.subject, e.conditions["condition"], e.conditions["object"], e.repetition)
                for e in grasps}
@@ -93,7 +94,9 @@ def test_feedback_only_in_its_condition_and_within_the_caps(esf_run: dict) -> No
         assert stim[-1].max() == 0.0 and vib[-1].max() == 0.0   # off when the trial ends
     delivered = [s.data[:, [s.channels.index(f"stim_{c}_hz") for c in "abc"]].max()
                  for cond, s in esf_run["streams"].values() if cond == "WESF"]
-    assert min(delivered) > 0.0                       # every WESF grasp was felt
+    # every WESF grasp commanded stimulation; that the subject's success comes from what it
+    # feels of it is the control of test_esf_feedback_control.py
+    assert min(delivered) > 0.0
     rig = esf_run["rig"]
     assert all(c.frequency_hz == 0.0 for c in rig.devices["stimulator"].state)
     assert rig.devices["vibration"].frequencies_hz == [0.0, 0.0, 0.0]
@@ -106,9 +109,17 @@ def test_report_and_export(esf_run: dict) -> None:
     assert "| object | grasp type | target grade | NESF | WESF | WVM |" in md
     assert "Fig. 9" in md and "Fig. 12" in md
     t = esf_run["trials"]
-    g1 = t[(t["object"] == "G1") & (t["condition"] == "WESF") & (t["subject"] != "amp-01")]
-    k = int(g1["success"].sum())
-    assert "| G1 | grasp | 4 |" in md and f"({k}/{len(g1)})" in md
+    for group, who, section in (("healthy", t["subject"] != "amp-01", "## Healthy subjects"),
+                                ("amputee", t["subject"] == "amp-01", "## Amputee")):
+        cells = []
+        for cond in ("NESF", "WESF", "WVM"):
+            g1 = t[who & (t["object"] == "G1") & (t["condition"] == cond)]
+            k, n = int(g1["success"].sum()), len(g1)
+            assert n == (2 if group == "healthy" else 1) * REPS
+            cells.append(f"{100.0 * k / n:.1f} % ({k}/{n})")
+        part = md[md.index(section):]
+        rows = [ln for ln in part.splitlines() if ln.startswith("| G1 |")]
+        assert rows[0] == "| G1 | grasp | 4 | " + " | ".join(cells) + " |", group
     assert "paired t-test" in md and "WESF success ratio over all grasps" in md
     for name in ("success_healthy.png", "success_amputee.png"):
         assert (root / "report" / "figures" / name).stat().st_size > 1000

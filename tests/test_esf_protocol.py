@@ -110,3 +110,32 @@ def test_esf_roles_must_have_the_right_kind(tmp_path: Path) -> None:
     with pytest.raises(ProtocolError, match=r"esf\.stimulator: role 'hand' is a 'prosthetic-hand' "
                                             r"role; expected a 'stimulator' role"):
         load_protocol(path)
+
+
+def test_esf_protocol_without_a_display_is_refused() -> None:
+    import tomllib
+
+    from protocols.loader import parse_protocol
+
+    text = ESF.read_text()
+    data = tomllib.loads(text)
+    data["esf"]["display"] = None
+    with pytest.raises(ProtocolError, match=r"esf\.display: no display role given; the ESF grasp "
+                                            r"trial cues the subject .* naming a role of kind "
+                                            r"'display'") as info:
+        parse_protocol(data, text, "esf-no-display.toml")
+    assert "esf-no-display.toml" in str(info.value)
+
+
+def test_esf_display_must_name_a_display_role(tmp_path: Path) -> None:
+    path = _variant(tmp_path, 'display = "screen"', 'display = "emg"')
+    with pytest.raises(ProtocolError, match=r"esf\.display: role 'emg' is a 'emg' role; expected "
+                                            r"a 'display' role"):
+        load_protocol(path)
+
+
+def test_wvm_schedule_is_marked_as_not_stated_in_the_paper() -> None:
+    text = ESF.read_text()
+    wvm = text[text.index('id = "wvm"'):]
+    assert "repetitions = 500               # not stated in the paper" in wvm.splitlines()[3]
+    assert "WVM: 500 grasps of every object, after WESF: not stated in the paper" in text

@@ -6,9 +6,9 @@ from __future__ import annotations
 
 import pytest
 
-from devices.sim.esf import (CLOSED_RAD, EsfObject, EsfWorld, esf_cohort, holding_closure, holds,
-                             normal_force)
-from models.esf import GRADES
+from devices.sim.esf import (CLOSED_RAD, EsfObject, EsfWorld, band_centres, esf_cohort,
+                             holding_closure, holds, normal_force)
+from models.esf import GRADES, grade_for_force
 from protocols.loader import load_protocol
 from tests.conftest import LIBRARY
 
@@ -106,3 +106,77 @@ def test_cohort_is_seeded_per_subject_and_marks_the_amputee() -> None:
     # healthy: vibration better than ESF at the highest grade, worse at the lowest
     assert healthy.vib_correct[-1] > healthy.esf_correct[-1]
     assert healthy.vib_correct[0] < healthy.esf_correct[0]
+
+
+def _touching(obj: EsfObject, condition: str, grades=None, seed: int = 0) -> EsfWorld:
+    """A world whose hand holds ``obj`` and whose display shows ``condition``."""
+    prof = esf_cohort(["sim-01"], 3)[0]
+    w = EsfWorld(prof, [seed], step_rate_hz=50.0, emg_rate_hz=100.0, grades=grades)
+    w.hand_object(obj)
+    w.show(condition=condition, cue="preshape")
+    return w
+
+
+def test_felt_grade_comes_from_what_the_devices_delivered() -> None:
+    w = _touching(G1, "WESF")
+    assert w.felt_grade() == 0                      # nothing delivered: nothing felt
+    w.vibrate_motor(0, 40.0)                        # vibration is not attended under WESF
+    assert w.felt_grade() == 0
+    w.stimulate(1, 40.0)                            # grade 4 on electrode B, 50 ms latency
+    w.advance(0.02)
+    assert w.felt_grade() == 0
+    w.advance(0.1)
+    assert w.felt_grade() == w._felt_esf[4] and w.felt_grade() in (3, 4, 5)
+    w.show(condition="WVM")
+    assert w.felt_grade() == w._felt_vib[4]
+    w.show(condition="NESF")                        # vision only: the skin is not attended
+    assert w.felt_grade() == 0
+
+
+def test_felt_grade_follows_the_protocol_grade_table() -> None:
+    from models.esf import StimulationGrade
+
+    table = tuple(StimulationGrade(g.number, f, g.duty, g.force_low, g.force_high)
+                  for g, f in zip(GRADES, (3.0, 6.0, 12.0, 25.0, 50.0, 100.0)))
+    w = _touching(G1, "WVM", grades=table)
+    w.vibrate_motor(2, 100.0)                       # grade 6 of this table (Table 1: 5-6)
+    assert w.felt_grade() == w._felt_vib[6]
+    w.vibrate_motor(2, 25.0)                        # grade 4 here, grade 3-4 in Table 1
+    assert w.felt_grade() == w._felt_vib[4]
+    with pytest.raises(ValueError, match="grades: the ESF subject learns a table of 6 grades"):
+        EsfWorld(esf_cohort(["sim-01"], 3)[0], [0], grades=table[:5])
+
+
+def test_band_centres_take_the_open_top_band_as_wide_as_the_one_below() -> None:
+    assert band_centres(GRADES) == pytest.approx((0.025, 0.15, 0.35, 0.55, 0.75, 0.95))
+
+
+def test_the_subject_stops_at_the_visual_estimate_when_nothing_is_felt() -> None:
+    """Same seed, same world draws: a WESF subject whose electrodes deliver nothing closes
+    exactly as under NESF (the trial's closing: F_C rises while the envelope is above 0.5 V)."""
+    def close(condition: str, feedback: bool) -> float:
+        w = _touching(G1, condition)
+        w.preshape("grasp")
+        w.advance(1.0)
+        w.show(cue="close")
+        closure, t = 0.0, 1.0
+        while t < 9.0:
+            t += 0.02
+            w.advance(t)
+            data, _ = w.drain_emg()
+            if len(data) and data[-1, 0] > 0.5:
+                closure += 0.25 * 0.02
+                w.close([closure] * 3)
+            if feedback:
+                for m, tau in enumerate(w.torques()):
+                    w.stimulate(m, 0.0 if tau < 0.01 else
+                                GRADES[grade_for_force(tau) - 1].frequency_hz)
+        return closure
+
+    nesf = close("NESF", False)
+    assert close("WESF", False) == nesf
+    assert close("WVM", False) == nesf
+    estimate = _touching(G1, "NESF").anticipated_force()
+    assert estimate <= nesf < estimate + 0.05       # stops when the command reaches it
+    with_feedback = close("WESF", True)
+    assert with_feedback != nesf

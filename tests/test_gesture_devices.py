@@ -122,11 +122,49 @@ def test_cohort_is_seeded_per_subject_index() -> None:
     three = smart_glove_cohort(["S01", "S02", "S03"], SEED)
     again = smart_glove_cohort(["S01", "S02"], SEED)
     assert three[:2] == again
-    assert three[0].relaxed_natural != three[1].relaxed_natural
+    assert three[0].relaxed_curl != three[1].relaxed_curl
     assert smart_glove_cohort(["S01"], SEED + 1)[0] != three[0]
-    for p in three:     # trials relax the hand more than the deliberate training posture
-        assert p.relaxed_natural > p.relaxed_instructed + 0.1
+    for p in three:
         assert sum(p.pinch_fingers_p) == pytest.approx(1.0)
+        # a relaxed hand is held at no target: its hold-to-hold spread is the widest
+        assert p.relaxed_sd > 2 * p.fist_sd
+
+
+def _lines(world: SmartGloveWorld, cue: str, seconds: float = 3.0) -> bytes:
+    world.show(cue=cue)
+    world.advance(world.t + seconds)
+    return world.drain_bytes()
+
+
+@pytest.mark.parametrize("gesture", ["relaxed", "fist", "pinch"])
+def test_the_user_does_not_know_training_from_trials(gesture: str) -> None:
+    """The same hand, seeded alike, makes the same samples after a training cue and a trial
+    cue: the posture of a gesture has one distribution in both phases."""
+    profile = smart_glove_cohort(["S01", "S02"], SEED)[1]
+    a = SmartGloveWorld(profile, [SEED, 1, 7], rate_hz=50.0)
+    b = SmartGloveWorld(profile, [SEED, 1, 7], rate_hz=50.0)
+    for _ in range(3):
+        assert _lines(a, f"calibrate:{gesture}") == _lines(b, f"gesture:{gesture}")
+        assert _lines(a, "rest") == _lines(b, "rest")
+
+
+def test_relaxed_curl_is_a_trait_with_a_wide_spread() -> None:
+    """Relaxed holds of one user scatter around the user's mean curl; a user who relaxes with
+    a slight bend flexes the strips more, on average, than one who relaxes nearly straight."""
+    import dataclasses
+
+    base = smart_glove_cohort(["S01"], SEED)[0]
+    straight = dataclasses.replace(base, relaxed_curl=0.05, relaxed_sd=0.15)
+    bent = dataclasses.replace(base, relaxed_curl=0.35, relaxed_sd=0.15)
+    means = {}
+    for name, prof in (("straight", straight), ("bent", bent)):
+        holds = []
+        for k in range(30):
+            w = SmartGloveWorld(prof, [SEED, 0, k], rate_hz=50.0)
+            holds.append(_hold(w, "gesture:relaxed")[:2].mean())
+        means[name] = np.array(holds)
+    assert means["bent"].mean() < means["straight"].mean() - 100   # more bend, lower codes
+    assert means["bent"].std() > 30                                 # holds differ widely
 
 
 def _edited(tmp_path: Path, old: str, new: str) -> Path:

@@ -49,18 +49,54 @@ def test_elm_learns_the_training_gestures(fitted: tuple) -> None:
     assert np.abs(model[-1].input_weights_).max() <= 1.0
 
 
-def test_naturally_relaxed_hands_are_the_hardest(fitted: tuple) -> None:
-    profile, model, _, _ = fitted
-    acc = {}
-    for attempt in range(1, 25):          # a fresh hand per trial, as in a session
-        world = SmartGloveWorld(profile, [SEED, 1, attempt], rate_hz=50.0)
-        X, y = _record(world, "gesture", reps=1, hold_s=2.0)
-        for label, g in enumerate(GESTURES):
-            acc.setdefault(g, []).append(np.mean(model.predict(X[y == label]) == label))
-    mean = {g: float(np.mean(v)) for g, v in acc.items()}
-    assert mean["pinch"] > 0.97
-    assert mean["relaxed"] < mean["fist"] and mean["relaxed"] < mean["pinch"]
-    assert mean["relaxed"] < 0.95
+def _holds(world: SmartGloveWorld, reps: int, hold_s: float) -> list[tuple[int, np.ndarray]]:
+    """``_record`` split into its holds: (label, samples) per hold."""
+    X, y = _record(world, "gesture", reps=reps, hold_s=hold_s)
+    n = int(round(hold_s * 50))
+    return [(int(y[i]), X[i:i + n]) for i in range(0, len(y), n)]
+
+
+@pytest.fixture(scope="module")
+def cohort_trials() -> dict:
+    """Six simulated users, each trained on seven holds per gesture (the library protocol's
+    training repetitions) and tested in 15 fresh trials per gesture. Per trial: the sample
+    accuracy and, for relaxed, the distance (flex codes) of the hold to the nearest relaxed
+    training hold of the user."""
+    acc: dict[int, list[float]] = {0: [], 1: [], 2: []}
+    dist: dict[bool, list[float]] = {True: [], False: []}
+    for i, profile in enumerate(smart_glove_cohort([f"S{k:02d}" for k in range(6)], SEED)):
+        train = _holds(SmartGloveWorld(profile, [SEED, i, 0], rate_hz=50.0), reps=7,
+                       hold_s=3.0)
+        X = np.concatenate([x for _, x in train])
+        y = np.concatenate([np.full(len(x), k) for k, x in train])
+        model = make_gesture_model(20, 0.0, "standard", 3).fit(X, y)
+        seen = np.array([x[:, :2].mean(axis=0) for k, x in train if k == 0])
+        for attempt in range(1, 16):          # a fresh hand per trial, as in a session
+            world = SmartGloveWorld(profile, [SEED, i, attempt], rate_hz=50.0)
+            for label, x in _holds(world, 1, 2.0):
+                a = float(np.mean(model.predict(x) == label))
+                acc[label].append(a)
+                if label == 0:
+                    d = float(np.min(np.linalg.norm(seen - x[:, :2].mean(axis=0), axis=1)))
+                    dist[a > 0.5].append(d)
+    return {"acc": acc, "dist": dist}
+
+
+def test_relaxed_is_the_least_accurate_gesture_of_a_cohort(cohort_trials: dict) -> None:
+    """Training holds and trials come from the same postures; relaxed is recognised worst
+    because a relaxed hand is held at no target and varies widely from hold to hold."""
+    mean = {k: float(np.mean(v)) for k, v in cohort_trials["acc"].items()}
+    assert mean[0] < mean[1] and mean[0] < mean[2]
+    assert 0.5 < mean[0] < 0.97
+
+
+def test_misrecognised_relaxed_hands_are_ones_the_training_never_saw(cohort_trials: dict
+                                                                      ) -> None:
+    """The relaxed holds the ELM gets wrong lie farther from every relaxed training hold of
+    the user than the holds it gets right."""
+    dist = cohort_trials["dist"]
+    assert len(dist[False]) >= 3 and len(dist[True]) > len(dist[False])
+    assert np.median(dist[False]) > 2 * np.median(dist[True])
 
 
 def test_the_same_random_state_gives_the_same_model(fitted: tuple) -> None:

@@ -154,7 +154,17 @@ def test_report_and_export(run):
     html = write_report(store, folder / "report")
     md = (folder / "report" / "report.md").read_text()
     assert html.is_file()
-    assert "Subject amp-01, session 2: success ratios (%)" in md
+    # two sessions only: the 5th (the paper's Table 6) is asked for, the last one is shown
+    assert "## Success ratios of session 5 (Table 6 layout)" in md
+    assert ("Subject amp-01, session 2: success ratios (%); table6_session = 5 was asked for, "
+            "but this subject has only 2 session(s), so the last session (2) is shown") in md
+    assert ("leave-one-group-out grid search over 2^2..2^8 x 2^-4..2^2 (gamma in V^-2) on an "
+            "even subsample of the training samples, at most 600 samples, i.e. 16 per "
+            "(pattern, group) cell of clustering I (36 cells) and 15 per cell of clustering II "
+            "(40 cells)") in md
+    assert ("fitted on at most 4000 training samples spread evenly over the (pattern, group) "
+            "cells. (I) and (II) are the training success ratios on exactly the samples the "
+            "SVM was fitted on") in md
     assert "| (I,III) |  |" in md                     # no Threshold value for pattern 1
     assert (folder / "report" / "figures" / "learning_curve.png").stat().st_size > 1000
     csv = (folder / "report" / "success_ratios.csv").read_text().splitlines()
@@ -171,3 +181,22 @@ def test_the_example_dry_run_has_five_sessions():
     assert len(svm) == 5
     full = load_session(EXAMPLES / "motion-patterns-svm-dry-run.toml").protocol.model
     assert [b.repetitions for b in full.blocks if b.id.startswith("assembly")] == [2, 1, 1, 1]
+
+
+def test_table6_session_is_the_asked_one_or_the_last():
+    import pandas as pd
+    from pydantic import ValidationError
+
+    from analysis.report_patterns import table6_session
+    from protocols.schema import MotionPatternSvmTrial
+
+    rows = pd.DataFrame({"subject": ["a"] * 3 + ["b"] * 2, "session_index": [1, 2, 6, 1, 2],
+                         "row": "(I)", "pattern": 2, "success_ratio": 1.0})
+    assert table6_session(rows, "a", 2) == (2, "")
+    k, note = table6_session(rows, "a", 5)
+    assert k == 6 and "this subject has no session 5" in note
+    k, note = table6_session(rows, "b", 5)
+    assert k == 2 and "this subject has only 2 session(s)" in note
+    assert MotionPatternSvmTrial(kind="motion-pattern-svm").table6_session == 5
+    with pytest.raises(ValidationError, match=r"table6_session"):
+        MotionPatternSvmTrial(kind="motion-pattern-svm", table6_session=0)

@@ -8,8 +8,9 @@ import pytest
 from pydantic import ValidationError
 from sklearn.model_selection import GridSearchCV, LeaveOneGroupOut
 
-from models.patterns import (SVM_C_EXPONENTS, SVM_GAMMA_EXPONENTS, PatternError, _cv_scores,
-                             _subsample, fit_pattern_svm, make_svm, success_ratios)
+from models.patterns import (FIT_MAX_SAMPLES, SEARCH_MAX_SAMPLES, SVM_C_EXPONENTS,
+                             SVM_GAMMA_EXPONENTS, PatternError, _cv_scores, _subsample,
+                             fit_pattern_svm, make_svm, success_ratios)
 from protocols.schema import MotionPatternCalibrationTrial, MotionPatternSvmTrial
 
 
@@ -46,13 +47,15 @@ def test_default_svm_is_the_papers_choice_rbf_one_vs_one():
 
 def test_ten_patterns_give_45_binary_classifiers(blobs):
     X, y, g = blobs
-    svm, info = fit_pattern_svm(X, y, g, search_max_samples=200)
+    svm, info, fitted = fit_pattern_svm(X, y, g, search_max_samples=200)
     assert info["n_classes"] == 10 and info["n_binary_classifiers"] == 45
     assert svm.decision_function(X[:3]).shape == (3, 45)
     assert svm.decision_function_shape == "ovo"
     assert 2 <= info["log2_C"] <= 8 and -4 <= info["log2_gamma"] <= 2
     assert info["C"] == 2.0 ** info["log2_C"] and info["gamma"] == 2.0 ** info["log2_gamma"]
     assert info["cv_accuracy"] > 0.95
+    np.testing.assert_array_equal(fitted, np.arange(len(y)))   # 1200 samples < 4000: all
+    assert info["n_fit"] == len(y) and info["n_search"] == 200
     rows = success_ratios(y, svm.predict(X))
     assert [r["pattern"] for r in rows] == [1, 2, 7, 9, 10, 15, 19, 24, 26, 27]
     assert all(r["success_ratio"] > 0.95 for r in rows)
@@ -61,7 +64,7 @@ def test_ten_patterns_give_45_binary_classifiers(blobs):
 def test_nine_patterns_give_36(blobs):
     X, y, g = blobs
     keep = y != 1
-    svm, info = fit_pattern_svm(X[keep], y[keep], g[keep], search_max_samples=150)
+    svm, info, _ = fit_pattern_svm(X[keep], y[keep], g[keep], search_max_samples=150)
     assert info["n_binary_classifiers"] == 36
     assert svm.decision_function(X[:2]).shape == (2, 36)
 
@@ -109,10 +112,48 @@ def test_ties_go_to_the_smallest_c_and_gamma(blobs):
     far = X.copy()
     for lab in np.unique(y):         # make every pair separate perfectly
         far[y == lab] += 50.0 * (lab % 7)
-    _, info = fit_pattern_svm(far, y, g, c_exponents=[5, 3], gamma_exponents=[1, -2],
-                              search_max_samples=120)
+    _, info, _ = fit_pattern_svm(far, y, g, c_exponents=[5, 3], gamma_exponents=[1, -2],
+                                 search_max_samples=120)
     assert info["cv_accuracy"] == 1.0
     assert (info["C"], info["gamma"]) == (2.0**3, 2.0**-2)   # whatever order the grid has
+
+
+def test_the_fit_returns_the_indices_it_was_fitted_on(blobs, monkeypatch):
+    X, y, g = blobs
+    seen = []
+    real_fit = type(make_svm()).fit
+
+    def spy(self, Xf, yf, *a, **k):
+        seen.append((np.array(Xf), np.array(yf)))
+        return real_fit(self, Xf, yf, *a, **k)
+
+    monkeypatch.setattr(type(make_svm()), "fit", spy)
+    svm, info, fitted = fit_pattern_svm(X, y, g, c_exponents=[4], gamma_exponents=[0],
+                                        search_max_samples=80, fit_max_samples=400)
+    assert len(seen) == 4 + 1                   # four folds, then the chosen pair
+    np.testing.assert_array_equal(seen[-1][0], X[fitted])
+    np.testing.assert_array_equal(seen[-1][1], y[fitted])
+    assert info["n_fit"] == len(fitted) == 400 and np.all(np.diff(fitted) > 0)
+    # ten samples of each of the 40 (pattern, group) cells
+    cells, counts = np.unique(np.stack([y[fitted], g[fitted]]), axis=1, return_counts=True)
+    assert cells.shape[1] == 40 and set(counts) == {10}
+
+
+def test_one_default_subsample_size_for_the_search_and_the_fit():
+    import inspect
+
+    spec = MotionPatternSvmTrial(kind="motion-pattern-svm")
+    params = inspect.signature(fit_pattern_svm).parameters
+    assert spec.search_max_samples == params["search_max_samples"].default == SEARCH_MAX_SAMPLES
+    assert spec.fit_max_samples == params["fit_max_samples"].default == FIT_MAX_SAMPLES
+    # at least 15 samples per (pattern, group) cell: 9 x 4 cells (I), 10 x 4 cells (II)
+    y = np.repeat(np.arange(10), 4 * 300)
+    g = np.tile(np.repeat(np.arange(1, 5), 300), 10)
+    for keep in (y != 0, np.ones_like(y, dtype=bool)):
+        sub = _subsample(y[keep], g[keep], SEARCH_MAX_SAMPLES)
+        _, counts = np.unique(np.stack([y[keep][sub], g[keep][sub]]), axis=1,
+                              return_counts=True)
+        assert counts.min() >= 15 and len(sub) <= SEARCH_MAX_SAMPLES
 
 
 @pytest.mark.parametrize("groups, match", [

@@ -494,3 +494,62 @@ def test_a_busy_serial_port_is_named_with_the_reason(tmp_path: Path) -> None:
     finally:
         first.close()
         emu.stop()
+
+
+def test_run_with_an_unplugged_device_is_one_message_and_closes_what_it_opened(
+        tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    from devices.serial.emulators import VibroMotorEmulator
+    from sessions.cli import main
+
+    emu = VibroMotorEmulator().start_pty()
+    try:
+        protocol = ROOT / "protocols" / "library" / "force-level-tracking.toml"
+        path = tmp_path / "s.toml"
+        path.write_text(textwrap.dedent(f"""\
+            [session]
+            id = "unplugged"
+            study = "force-level-tracking"
+            protocol = "{protocol}"
+            [subjects]
+            ids = ["sim-01"]
+            simulated = true
+            [devices]
+            emg = {{ driver = "simulated" }}
+            vibration = {{ driver = "vibro-motor", port = "{emu.port}" }}
+            hand = {{ driver = "serial-hand", port = "/dev/ttyHANDLAB7" }}
+            screen = {{ driver = "simulated" }}
+            """))
+        store = tmp_path / "s.sqlite"
+        assert main(["run", str(path), "--store", str(store), "-q"]) == 1
+        err = capsys.readouterr().err
+        assert "Traceback" not in err
+        assert ("handlab: error: the devices could not be opened, so no trial ran: hand: "
+                "cannot open serial port '/dev/ttyHANDLAB7'") in err
+        with StoreReader(store) as r:
+            assert r.sessions()[0]["status"] == "interrupted" and r.attempts() == []
+        # the vibration motor opened first and was closed again: its port is free
+        from devices.serial import SerialVibrationMotor
+        again = SerialVibrationMotor(emu.port, boot_timeout_s=2.0)
+        again.open()
+        again.close()
+    finally:
+        emu.stop()
+
+
+def test_devices_check_command_line_on_a_serial_port(tmp_path: Path,
+                                                    capsys: pytest.CaptureFixture) -> None:
+    from devices.serial.emulators import SoftGloveEmulator
+    from sessions.cli import main
+
+    emu = SoftGloveEmulator().start_pty()
+    try:
+        path = _aan_session(tmp_path, f'glove = {{ driver = "soft-glove", port = "{emu.port}" }}')
+        assert main(["devices", "check", str(path), "--seconds", "1.5"]) == 0
+    finally:
+        emu.stop()
+    out = capsys.readouterr().out
+    line = next(x for x in out.splitlines() if x.startswith("glove (glove, driver soft-glove): "))
+    assert re.search(r"ok, [0-9.]+ Hz measured \(nominal 2 Hz\), \d+ samples, 0 gaps, "
+                     r"answered '.+' in [0-9.]+ ms$", line), line
+    assert main(["devices", "check", str(path), "--seconds", "inf"]) == 2
+    assert "--seconds: expected a positive number of seconds; got inf" in capsys.readouterr().err

@@ -70,10 +70,25 @@ class SerialDevice:
         self._link.open()
         try:
             self._check_identity()
+            self._check_caps()
         except DeviceError:
             self._link.close()
             raise
         self.is_open = True
+
+    def _caps(self) -> list[tuple[str, float, float | None]]:
+        """(limit name, the session's value, the firmware's own cap from ``ID``) pairs."""
+        return []
+
+    def _check_caps(self) -> None:
+        """Refuse session limits looser than the firmware's caps: a command inside the
+        session's limit would otherwise be refused by the device (``ERR RANGE``) mid-trial."""
+        looser = [f"{name} {mine:g} > {theirs:g}" for name, mine, theirs in self._caps()
+                  if theirs is not None and mine > theirs + 1e-9]
+        if looser:
+            raise DeviceError(f"{self.role}: the device on {self.port} has stricter caps than "
+                              f"the session's limits ({', '.join(looser)}); lower the limits "
+                              "in the session script to the device's")
 
     def close(self) -> None:
         """Safe state, then close the link."""
@@ -149,6 +164,14 @@ class SerialDevice:
         ``urgent``, a safe command sent before anything queued."""
         return self._link.send(tag, *args, urgent=urgent,
                                coalesce=None if urgent else (key or tag))
+
+    def _send_safe(self, tag: str, *args: Any) -> None:
+        """Send a safe-state command ahead of anything queued; if the link is down, say so
+        (:class:`DeviceError`): the device's own watchdog makes it safe within its timeout."""
+        if not self._send(tag, *args, urgent=True):
+            raise DeviceError(f"{self.role}: the safe-state command {tag} could not be sent to "
+                              f"{self.port} (the link is down); the device's own watchdog puts "
+                              "it in its safe state when the computer falls silent")
 
     def _harmless_command(self) -> tuple[str, tuple[Any, ...]] | None:
         """A command that changes nothing physical, to see whether the actuator answers."""

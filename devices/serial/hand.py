@@ -99,6 +99,10 @@ class SerialHand(SerialDevice, HandActuator):
                               f"channels; force_channels names {len(self.force_channels)}")
         self._forces = SampleBuffer(n_forces, int(self._buffer_s * STATE_RATE_HZ))
 
+    def _caps(self) -> list[tuple[str, float, float | None]]:
+        return [("max_joint_velocity_rad_s", self.limits.max_joint_velocity_rad_s,
+                 self.firmware_max_velocity_rad_s)]
+
     @property
     def firmware_max_velocity_rad_s(self) -> float | None:
         """The controller's own joint velocity cap (rad/s), from its ``ID`` reply."""
@@ -148,10 +152,8 @@ class SerialHand(SerialDevice, HandActuator):
 
     def safe_state(self) -> None:
         """``HOLD`` or ``OPEN``, as configured by ``safe``."""
-        if self.safe_action == "open":
-            self.open_hand()
-        else:
-            self.hold()
+        self._sent_velocity = [0.0] * self.n_joints
+        self._send_safe("OPEN" if self.safe_action == "open" else "HOLD")
 
     def stats(self) -> dict[str, Any]:
         out = super().stats()

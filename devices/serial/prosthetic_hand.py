@@ -65,6 +65,9 @@ class SerialProstheticHand(SerialDevice, ProstheticHand):
                               f"are 'hold', 'open', but got {safe!r} instead.")
         ProstheticHand.__init__(self, role, list(motors), limits or ProstheticHandLimits())
         self.safe_action = safe
+        self.safe_mode = safe
+        #: every instruction carried out: (name, frame of Table 5)
+        self.instructions: list[tuple[str, str]] = []
         n = len(self.motors)
         self.stream_channels = [f"q_{m}" for m in self.motors] + [f"tau_{m}" for m in self.motors]
         self._state_lock = threading.Lock()
@@ -135,11 +138,21 @@ class SerialProstheticHand(SerialDevice, ProstheticHand):
     def safe_state(self) -> None:
         """``HOLD`` (no closing force, posture held) or ``OPEN``, as configured by ``safe``;
         sent before anything queued."""
-        self._send("OPEN" if self.safe_action == "open" else "HOLD", urgent=True)
+        self._sent_close = [0.0] * len(self.motors)
+        self._send_safe("OPEN" if self.safe_action == "open" else "HOLD")
 
     def instruction(self, name: str) -> bool:
-        """Send the instruction frame ``name`` of paper 001's Table 5 (``grasp``, ``unclench``,
-        ``pinch``); False if the link is down.
+        """Carry out the instruction ``name`` of paper 001's Table 5 (``grasp``, ``unclench``,
+        ``pinch``); False if the link is down or the command was held back (an emergency
+        stop, the rate limit).
+
+        ``unclench`` sends its frame (F700AD41AD41): opening is safe. The closing instructions
+        are not sent as their raw frames, which close the hand in position mode with no torque
+        limit: ``grasp`` (F700AA11AA11) and ``pinch`` (F700AC31AC31) preshape for the grasp
+        type, then close with the per-motor cap split as the grasp type splits the closure
+        (eq. 8 for the pinch) through :meth:`close_fingers`, so the session's limits, the stop
+        latch and the rate limit apply. :attr:`instructions` logs each instruction with its
+        frame.
 
         Raises
         ------
@@ -150,7 +163,27 @@ class SerialProstheticHand(SerialDevice, ProstheticHand):
         if frame is None:
             raise DeviceError(f"{self.role}: unknown instruction {name!r}; expected one of "
                               f"{', '.join(INSTRUCTION_FRAMES)}")
-        return self._send("FRAME", frame, key="MOVE")
+        self.instructions.append((name, frame))
+        if name == "unclench":
+            return self._send("FRAME", frame, key="MOVE")
+        if self.commands_blocked:
+            self.blocked_commands += 1
+            return False
+        from models.esf import GRASP_SPLITS
+
+        self.preshape(name)
+        cap = self.limits.max_torque_nm
+        wanted = [cap * share for share in GRASP_SPLITS[name]]
+        return self.close_fingers(wanted) == self.limits.clip_torques(wanted)
+
+    @property
+    def firmware_max_torque_nm(self) -> float | None:
+        """The controller's own closing-torque cap, from its ``ID`` reply."""
+        ident = self._link.identity
+        return float(ident.extra[3]) if ident is not None and len(ident.extra) > 3 else None
+
+    def _caps(self) -> list[tuple[str, float, float | None]]:
+        return [("max_torque_nm", self.limits.max_torque_nm, self.firmware_max_torque_nm)]
 
     def _harmless_command(self) -> tuple[str, tuple[Any, ...]]:
         return "HOLD", ()

@@ -10,6 +10,7 @@ only prints sample lines (any sketch that follows :mod:`devices.smart_glove`).
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Callable
 from typing import Any
 
@@ -18,6 +19,8 @@ from ..smart_glove import CHANNELS, LineError, is_comment, parse_line
 from .device import SerialDevice
 
 __all__ = ["SerialSmartGlove", "SMART_GLOVE_RATE_HZ"]
+
+logger = logging.getLogger(__name__)
 
 SMART_GLOVE_RATE_HZ = 50.0   # the reference firmware's rate; not stated in the paper
 
@@ -76,7 +79,10 @@ class SerialSmartGlove(SerialDevice, SmartGloveSource):
         except LineError as exc:
             self.rejected_lines += 1
             self.last_line_error = exc
-            return True
+            if self.rejected_lines in (1, 10) or self.rejected_lines % 1000 == 0:
+                logger.warning("%s: %d line(s) from %s rejected; last: %s", self.role,
+                               self.rejected_lines, self.port, exc)
+            return True                 # consumed; the input watchdog counts valid samples only
         self._link.note_sample(s.seq, modulo=1 << 32)
         if self._buffer is not None:
             self._buffer.push(t_s, [float(s.index), float(s.middle), float(s.fsr)])

@@ -87,11 +87,15 @@ class SerialSoftGlove(SerialDevice, GloveActuator):
 
     def safe_state(self) -> None:
         """0 N on every finger, sent before anything still queued."""
-        self._send("F", *([0.0] * len(self.fingers)), urgent=True)
+        self._sent_forces = [0.0] * len(self.fingers)
+        self._send_safe("F", *self._sent_forces)
 
     def read_fsr(self) -> SampleBlock:
         """FSR forces (N), shape (n_samples, n_fingers), since the last call; never blocks."""
         return self._drain()
+
+    def _caps(self) -> list[tuple[str, float, float | None]]:
+        return [("max_finger_force_n", self.limits.max_finger_force_n, self.firmware_max_force_n)]
 
     def _harmless_command(self) -> tuple[str, tuple[Any, ...]]:
         return "F", tuple([0] * len(self.fingers))

@@ -31,6 +31,9 @@ class SerialStimulator(SerialDevice, ElectrotactileStimulator):
     limits : StimulationLimits or None
         Caps (default 8 mA, 20 V, 120 Hz, duty 0.3); :meth:`open` refuses a stimulator whose
         own caps are stricter, so that no command is refused in the middle of a trial.
+    grades : tuple of models.esf.StimulationGrade or None
+        The grade table the grades of ``stimulate``/``set_grades`` index (the protocol's
+        ``[[esf.grades]]``; default Table 1 of paper 001).
     current_ma, voltage_v : float
         Amplitude sent with each grade (clipped to the caps).
     clock : callable or None
@@ -45,12 +48,14 @@ class SerialStimulator(SerialDevice, ElectrotactileStimulator):
 
     def __init__(self, port: str, *, role: str = "stimulator",
                  channels: Sequence[str] = ("A", "B", "C"),
-                 limits: StimulationLimits | None = None, current_ma: float = 8.0,
-                 voltage_v: float = 20.0, clock: Callable[[], float] | None = None,
-                 baudrate: int = 115200, **link: Any) -> None:
+                 limits: StimulationLimits | None = None, grades: "tuple | None" = None,
+                 current_ma: float = 8.0, voltage_v: float = 20.0,
+                 clock: Callable[[], float] | None = None, baudrate: int = 115200,
+                 **link: Any) -> None:
         ElectrotactileStimulator.__init__(self, role, list(channels),
                                           limits or StimulationLimits(n_channels=len(channels)),
-                                          current_ma=current_ma, voltage_v=voltage_v)
+                                          grades=grades, current_ma=current_ma,
+                                          voltage_v=voltage_v)
         self._init_link(port, clock=clock, baudrate=baudrate, buffer_s=1.0, link=link)
 
     def _check_identity(self) -> None:
@@ -83,9 +88,9 @@ class SerialStimulator(SerialDevice, ElectrotactileStimulator):
 
     def off(self) -> None:
         """Every channel off (one ``OFF``, sent before anything queued)."""
-        self._send("OFF", urgent=True)
         self.state = [StimulationCommand(i, 0.0, 0.0, 0.0, 0.0)
                       for i in range(len(self.channels))]
+        self._send_safe("OFF")
 
     def safe_state(self) -> None:
         """Every channel off."""

@@ -569,6 +569,9 @@ class LineTransport:
                 self._pump()
             except _LinkLost as exc:
                 self._lose_link(str(exc))
+            except Exception as exc:  # a fault in a driver hook: never let the thread die quietly
+                logger.exception("%s: the I/O thread of %s failed", self.role, self.port)
+                self._lose_link(f"I/O thread fault: {type(exc).__name__}: {exc}")
         if self._ser is not None and self._connected:
             try:
                 self._flush_queue()

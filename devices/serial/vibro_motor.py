@@ -56,7 +56,10 @@ class SerialVibrationMotor(SerialDevice, VibrotactileActuator):
 
     def safe_state(self) -> None:
         """Motor off now, before anything still queued."""
-        self._send("VIB", 0, urgent=True)
+        self._send_safe("VIB", 0)
+
+    def _caps(self) -> list[tuple[str, float, float | None]]:
+        return [("max_on_s", self.limits.max_on_s, self.firmware_max_on_s)]
 
     def _harmless_command(self) -> tuple[str, tuple[Any, ...]]:
         return "VIB", (0,)

@@ -197,8 +197,8 @@ class SimVibrationMotors(VibrationMotorArray):
     driver = "simulated"
 
     def __init__(self, role: str, holder: WorldHolder, motors: list[str],
-                 limits: VibrationMotorLimits) -> None:
-        super().__init__(role, motors, limits)
+                 limits: VibrationMotorLimits, *, grades: "tuple | None" = None) -> None:
+        super().__init__(role, motors, limits, grades=grades)
         self._h = holder
         self.sent: list[tuple[int, float]] = []
 

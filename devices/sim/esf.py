@@ -18,22 +18,32 @@ The slip model
     of the paper's objects is fragile, so too much force does no harm here.
 The subject
     Closes the hand by contracting the flexor (its EMG envelope crosses the trial's activity
-    threshold) and stops when satisfied; lifts and releases on the cues. What "satisfied"
-    means depends on the condition shown on the display:
+    threshold) and stops when satisfied; lifts and releases on the cues. One strategy serves
+    every condition:
 
-    * ``NESF`` (vision only): the subject anticipates the closing force by eye, a log-normal
-      draw around the middle of the object's target-grade band (``visual_sd``, wider for
-      objects of no stated size, and ``visual_bias``), and stops contracting when the hand's
-      commanded force reaches it (as timing the contraction does: the hand closes at a
-      constant rate). There is no force sense.
-    * ``WESF``: raises the force until the grade felt on the strongest active electrode reaches
-      the object's target grade, then relaxes after the reaction time (plus the stimulator's
-      50 ms latency). Each true grade is felt as itself with probability
-      ``esf_correct[g - 1]``, else as a neighbouring grade, drawn once per grasp.
-    * ``WVM``: the same with the vibration motors and ``vib_correct``: healthy subjects
-      distinguish the high frequencies (power grasps) better than with ESF and the low ones
-      (hook and pinch) worse; the amputee feels vibration worse throughout ("skin stimulation
-      may work better than vibration feelings", section 4.4).
+    * It always anticipates the closing force by eye: a log-normal draw around the middle of
+      the band of the object's target grade (``visual_sd``, wider for objects of no stated
+      size, and ``visual_bias``), and stops contracting when the hand's commanded force
+      reaches it (as timing the contraction does: the hand closes at a constant rate). This
+      is all there is under ``NESF``.
+    * Under ``WESF`` it attends to the electrodes, under ``WVM`` to the vibration motors (the
+      condition decides only what it attends to). What it feels is what those devices
+      delivered in the world (stimulation after the stimulator's latency, vibration
+      frequencies), turned into a grade by the frequency -> grade mapping it learned from the
+      protocol's grade table, then through its per-grasp perception: each true grade ``g`` is
+      felt as itself with probability ``esf_correct[g - 1]`` (``vib_correct`` for vibration),
+      else as a neighbouring grade, drawn once per grasp. The grade felt on the strongest
+      active channel corrects the visual estimate: while it is below the object's target
+      grade (Table 4, as the subject has learned it) the subject keeps closing past the
+      estimate; when it reaches the target grade the subject stops after its reaction time,
+      early if that comes before the estimate. When nothing is felt the subject stops at the
+      visual estimate, exactly as under ``NESF``.
+    * It gives up after ``give_up_s`` of contraction (it stops where the closure is then).
+
+    Healthy subjects distinguish the high vibration frequencies (power grasps) better than the
+    electrotactile grades and the low ones (hook and pinch) worse; the amputee feels vibration
+    worse throughout ("skin stimulation may work better than vibration feelings", section
+    4.4).
 
 Every random draw of a grasp is made when the world is built, so a grasp depends only on the
 subject's profile and the world's seed.
@@ -46,10 +56,11 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from models.esf import GRASP_SPLITS
+from models.esf import GRADES, GRASP_SPLITS, StimulationGrade
 
 __all__ = ["EsfObject", "EsfProfile", "EsfWorld", "esf_cohort", "holds", "normal_force",
-           "holding_closure", "CONTACTS", "G_M_S2", "AMPUTEE_PREFIX"]
+           "holding_closure", "band_centres", "grade_of_frequency", "CONTACTS", "G_M_S2",
+           "AMPUTEE_PREFIX"]
 
 G_M_S2 = 9.81
 #: Fingers driven by each motor (thumb, index, the other three).
@@ -63,10 +74,19 @@ PRESHAPE_RAD = {"grasp": (0.2, 0.2, 0.2), "hook": (0.0, 0.3, 0.3), "pinch": (0.3
 DEFAULT_DIAMETER_MM = 60.0
 #: Subject ids starting with this (any case) get the amputee profile.
 AMPUTEE_PREFIX = "amp"
-#: What the subject has learned (Table 1): the frequency of each grade, and the middle of
-#: each grade's force band (the top band, > 0.85, taken as 0.85-1.05).
-_GRADE_FREQUENCIES_HZ = (2.0, 10.0, 20.0, 40.0, 80.0, 120.0)
-_BAND_CENTRE = (0.025, 0.15, 0.35, 0.55, 0.75, 0.95)
+
+
+def band_centres(grades: "tuple[StimulationGrade, ...]") -> tuple[float, ...]:
+    """The middle of each grade's force band; the open top band (``force_high`` infinite) is
+    taken as wide as the band below it (Table 1: > 0.85 -> 0.85-1.05, middle 0.95)."""
+    out = []
+    for i, g in enumerate(grades):
+        hi = g.force_high
+        if not math.isfinite(hi):
+            width = (grades[i - 1].force_high - grades[i - 1].force_low) if i else 2 * g.force_low
+            hi = g.force_low + (width if width > 0 else 0.1)
+        out.append(0.5 * (g.force_low + hi))
+    return tuple(out)
 
 
 @dataclass(frozen=True)
@@ -124,7 +144,7 @@ class EsfProfile:
     visual_bias: float                   # log bias of that anticipation
     esf_correct: tuple[float, ...]       # P(grade g felt as g), electrotactile, g = 1..6
     vib_correct: tuple[float, ...]       # the same for vibration
-    give_up_s: float                     # stops contracting after this long without the target
+    give_up_s: float                     # stops contracting after this long, whatever is felt
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -159,12 +179,14 @@ def esf_cohort(subjects: list[str], seed: int) -> list[EsfProfile]:
     return out
 
 
-def _grade_of(frequency_hz: float) -> int:
-    """The grade whose frequency is nearest (log scale) to ``frequency_hz``; 0 when off."""
-    if frequency_hz <= 0.0:
+def grade_of_frequency(frequency_hz: float, frequencies_hz: "tuple[float, ...]") -> int:
+    """The grade (1-based index into ``frequencies_hz``) whose frequency is nearest (log scale)
+    to ``frequency_hz``; 0 when off (not positive)."""
+    if not frequency_hz > 0.0:
         return 0
     lf = math.log(frequency_hz)
-    return 1 + min(range(6), key=lambda k: abs(math.log(_GRADE_FREQUENCIES_HZ[k]) - lf))
+    return 1 + min(range(len(frequencies_hz)),
+                   key=lambda k: abs(math.log(frequencies_hz[k]) - lf))
 
 
 class EsfWorld:
@@ -184,13 +206,23 @@ class EsfWorld:
         Time constant of a motor's torque following its command.
     origin_s : float
         Session time at which the world starts.
+    grades : tuple of models.esf.StimulationGrade, optional
+        The protocol's grade table, as the subject has learned it: which frequency codes which
+        grade, and the force band of each grade (default: Table 1 of paper 001).
     """
 
     def __init__(self, profile: EsfProfile, seed: list[int], *, step_rate_hz: float = 50.0,
                  emg_rate_hz: float = 100.0, emg_channels: int = 6, flexor_channel: int = 0,
                  latency_s: float = 0.05, motor_tau_s: float = 0.15,
-                 origin_s: float = 0.0) -> None:
+                 origin_s: float = 0.0,
+                 grades: "tuple[StimulationGrade, ...] | None" = None) -> None:
         self.profile = profile
+        self.grades = tuple(grades) if grades is not None else GRADES
+        if len(self.grades) != 6:
+            raise ValueError(f"grades: the ESF subject learns a table of 6 grades; got "
+                             f"{len(self.grades)}")
+        self._frequencies_hz = tuple(g.frequency_hz for g in self.grades)
+        self._band_centre = band_centres(self.grades)
         self.rng = np.random.default_rng(seed)
         self.dt = 1.0 / step_rate_hz
         self.origin_s = self.t = float(origin_s)
@@ -226,6 +258,7 @@ class EsfWorld:
         self._target_act = 0.0
         self._contract_from: float | None = None
         self._relax_at: float | None = None
+        self._estimate: float | None = None
         self._lift_at: float | None = None
         p = profile
         self._eps_visual = float(self.rng.standard_normal())
@@ -255,7 +288,7 @@ class EsfWorld:
             self.cue, self.cue_t = str(state["cue"]), self.t
             if self.cue == "close":
                 self._contract_from = self.t + self.profile.reaction_time_s
-                self._relax_at = None
+                self._relax_at = self._estimate = None
             elif self.cue == "lift":
                 self._lift_at = self.t + self.profile.reaction_time_s
             elif self.cue in ("release", "rest"):
@@ -291,22 +324,31 @@ class EsfWorld:
     # -- behaviour -----------------------------------------------------------------------------
 
     def anticipated_force(self) -> float:
-        """The per-motor closing force this grasp's subject anticipates by eye (NESF)."""
+        """The per-motor closing force this grasp's subject anticipates by eye."""
         obj, p = self.obj, self.profile
         if obj is None:
             return 0.0
         sd = p.visual_sd * (1.3 if obj.diameter_mm is None else 1.0)
-        return _BAND_CENTRE[obj.target_grade - 1] * math.exp(p.visual_bias + sd * self._eps_visual)
+        return self._band_centre[obj.target_grade - 1] * math.exp(
+            p.visual_bias + sd * self._eps_visual)
 
-    def _felt_grade(self) -> int:
-        if self.obj is None:
+    def attended(self) -> str | None:
+        """The feedback the subject attends to: ``"esf"`` under WESF, ``"vibration"`` under
+        WVM, None under NESF (vision only)."""
+        return {"WESF": "esf", "WVM": "vibration"}.get(self.condition)
+
+    def felt_grade(self) -> int:
+        """The grade the subject feels now on the strongest channel of the fingers the grasp
+        loads, from what the attended devices delivered in the world; 0 when nothing is felt
+        (nothing delivered, or no feedback attended)."""
+        which = self.attended()
+        if self.obj is None or which is None:
             return 0
+        delivered, felt = ((self.stim_hz, self._felt_esf) if which == "esf"
+                           else (self.vib_hz, self._felt_vib))
         active = [m for m in range(3) if SPLITS[self.obj.grasp_type][m] > 0]
-        if self.condition == "WESF":
-            return max(self._felt_esf[_grade_of(self.stim_hz[m])] for m in active)
-        if self.condition == "WVM":
-            return max(self._felt_vib[_grade_of(self.vib_hz[m])] for m in active)
-        return 0
+        return max(felt[grade_of_frequency(delivered[m], self._frequencies_hz)]
+                   for m in active)
 
     def _subject(self) -> None:
         p, t = self.profile, self.t
@@ -316,11 +358,15 @@ class EsfWorld:
                 obj = self.obj
                 if obj is None:
                     self._relax_at = t
-                elif self.condition in ("WESF", "WVM"):
-                    if self._felt_grade() >= obj.target_grade:
+                else:
+                    if self._estimate is None:
+                        self._estimate = self.anticipated_force()
+                    felt = self.felt_grade()
+                    if felt >= obj.target_grade:          # the target grade is felt: stop
                         self._relax_at = t + p.reaction_time_s
-                elif max(self.cmd) >= self.anticipated_force():
-                    self._relax_at = t
+                    elif felt == 0 and max(self.cmd) >= self._estimate:
+                        self._relax_at = t                # nothing felt: the eye decides
+                    # felt below the target grade: keep closing past the visual estimate
                 if self._relax_at is None and t - self._contract_from > p.give_up_s:
                     self._relax_at = t
             if self._relax_at is not None and t >= self._relax_at:

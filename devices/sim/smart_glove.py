@@ -7,14 +7,22 @@ The user
     a given finger flexion), sensor offsets (the flat resistance of each flex strip, how the
     glove sits: a pre-bend per finger; where the thumb meets the FSR) and gesture habits:
 
-    * **relaxed (0)** — "relax your hand": during the training recording, where the
-      experimenter shows the gesture, the user holds the fingers nearly straight; in the test
-      trials the hand relaxes naturally, partially curled by an amount that differs from user
-      to user and from trial to trial (paper IV-B: "for some this meant nearly straight
-      fingers and for others a slight bend"). Curled relaxed hands overlap the flexion of a
-      fist, so relaxed is the least reliably recognised gesture;
+    * **relaxed (0)** — "relax your hand, minimal to no movement": a relaxed hand is held at
+      no target, so its curl is a trait of the user with a wide trial-to-trial spread. Each
+      user has a mean curl (paper IV-B: "for some this meant nearly straight fingers and for
+      others a slight bend") and an SD; every relaxed hold, in the training recording and in
+      the trials alike, draws its curl from that same distribution (the simulated user does
+      not know whether a hold is recorded for training or classified). Mean curls range from
+      0.05 to 0.40 and SDs from 0.14 to 0.22 across users; the upper tail of a user's relaxed
+      curls reaches the flexion of the same user's loose fists and of the pinching finger.
+      The fist and the pinch end at a physical stop (full flexion; the thumb's contact) and
+      vary far less, so a model trained on a few holds per gesture covers them well but meets
+      relaxed hands in the trials that lie outside the few relaxed holds it saw: over a
+      cohort, relaxed is the least reliably recognised gesture (how much less depends on the
+      users: one who relaxes nearly straight is rarely mistaken);
     * **fist (1)** — both fingers strongly flexed, the thumb outside the fist so the FSR is
-      unloaded (at most a light brush); now and then a user makes a loose fist;
+      unloaded (at most a light brush); now and then (a chance per user, in training and
+      trials alike) a loose fist, flexed 0.2 to 0.3 less;
     * **pinch (2)** — the index, the middle or both fingers against the thumb (a habit per
       user, chosen per trial), partly flexed, the FSR loaded by the pinch force.
 
@@ -69,9 +77,8 @@ class SmartGloveProfile:
     flat_ohm: tuple[float, float]           # flat resistance of each strip
     bend_k: tuple[float, float]             # R = R_flat (1 + k * strip bend)
     thumb_contact: float                    # fraction of the pinch force the FSR sees
-    relaxed_instructed: float               # curl of a deliberately relaxed hand (training)
-    relaxed_natural: float                  # mean curl of the naturally relaxed hand (trials)
-    relaxed_sd: float                       # its trial-to-trial SD
+    relaxed_curl: float                     # mean curl of this user's relaxed hand
+    relaxed_sd: float                       # its hold-to-hold SD (training and trials alike)
     fist_bend: float
     fist_sd: float
     loose_fist_p: float                     # chance of a loose fist in a trial
@@ -100,9 +107,8 @@ def smart_glove_cohort(subjects: list[str], seed: int) -> list[SmartGloveProfile
             flat_ohm=(float(r.uniform(21e3, 29e3)), float(r.uniform(21e3, 29e3))),
             bend_k=(float(r.uniform(2.5, 3.5)), float(r.uniform(2.5, 3.5))),
             thumb_contact=float(r.uniform(0.75, 1.2)),
-            relaxed_instructed=float(r.uniform(0.03, 0.12)),
-            relaxed_natural=float(r.uniform(0.27, 0.37)),
-            relaxed_sd=float(r.uniform(0.09, 0.13)),
+            relaxed_curl=float(r.uniform(0.05, 0.40)),
+            relaxed_sd=float(r.uniform(0.14, 0.22)),
             fist_bend=float(r.uniform(0.80, 0.92)),
             fist_sd=float(r.uniform(0.03, 0.07)),
             loose_fist_p=float(r.uniform(0.0, 0.12)),
@@ -139,10 +145,8 @@ class SmartGloveWorld:
         self.t = self.origin_s
         self._n = 0
         self._seq = int(round(self.origin_s * rate_hz))
-        p = profile
-        # this attempt's naturally relaxed hand (also the posture between gestures)
-        c = p.relaxed_natural + p.relaxed_sd * float(self.rng.standard_normal())
-        self._relaxed = self._fingers(c, 0.03)
+        # this attempt's relaxed hand between gestures
+        self._relaxed = self._posture("relaxed")[0]
         self.bend = list(self._relaxed)
         self.force_n = 0.0
         self._target = (list(self._relaxed), 0.0)
@@ -169,30 +173,29 @@ class SmartGloveWorld:
         self.cue = cue
         mode, _, name = cue.partition(":")
         if mode in ("calibrate", "gesture") and name in GESTURES:
-            target = self._posture(name, deliberate=mode == "calibrate")
+            target = self._posture(name)     # the same hand whatever the cue's mode
         else:
             target = (list(self._relaxed), 0.0)
         p = self.profile
         rt = max(0.15, p.reaction_s + 0.05 * float(self.rng.standard_normal()))
         self._pending = (self.t + rt, target)
 
-    def _posture(self, name: str, *, deliberate: bool) -> tuple[list[float], float]:
+    def _posture(self, name: str) -> tuple[list[float], float]:
+        """Finger bends and pinch force of one hold of ``name``; the same distribution for a
+        training hold and a trial."""
         p, r = self.profile, self.rng
         if name == "relaxed":
-            if deliberate:
-                return self._fingers(p.relaxed_instructed + 0.02 * float(r.standard_normal()),
-                                     0.02), 0.0
-            c = p.relaxed_natural + p.relaxed_sd * float(r.standard_normal())
+            c = p.relaxed_curl + p.relaxed_sd * float(r.standard_normal())
             return self._fingers(c, 0.03), 0.0
         if name == "fist":
             b = p.fist_bend + p.fist_sd * float(r.standard_normal())
-            if not deliberate and r.random() < p.loose_fist_p:
-                b -= float(r.uniform(0.35, 0.5))
+            if r.random() < p.loose_fist_p:
+                b -= float(r.uniform(0.2, 0.3))
             brush = max(0.0, 0.15 * float(r.standard_normal()))   # thumb outside the fist
             return self._fingers(b, 0.03), brush
         which = int(r.choice(3, p=p.pinch_fingers_p))
         pb = p.pinch_bend + 0.05 * float(r.standard_normal())
-        other = p.relaxed_natural + 0.1 * float(r.standard_normal())
+        other = p.relaxed_curl + 0.1 * float(r.standard_normal())
         bends = [pb, other] if which == 0 else ([other, pb] if which == 1 else [pb, pb + 0.03])
         bends = [min(1.0, max(0.0, b)) for b in bends]
         force = max(0.8, p.pinch_force_n * (1 + 0.2 * float(r.standard_normal())))

@@ -19,7 +19,11 @@ sensors: a loaded motor closing further than ``slip_position_rad`` past where it
 object, or the total torque falling below half its value at the lift.
 
 Counting. One trial is one grasp and one result row: ``success`` is 1 when the object was
-lifted with no slip, 0 otherwise (slip, or no contact). A failed grasp is not repeated inside
+lifted with no slip, 0 otherwise: ``outcome`` "slipped", "no-contact" (the fingers closed on
+too little to touch), or "no-close" (the flexor envelope never crossed the threshold within
+``close_timeout_s``: the subject did not close the hand; nothing is lifted).
+``closed_by_subject`` says whether the subject ended the closing (the envelope quiet for
+``stop_after_s``) rather than the close timeout. A failed grasp is not repeated inside
 its slot: the paper's subject "grasped all the objects 10 times in an hour no matter whether
 the grasp was successful or not", so the subject's next try is the next planned grasp of the
 same object, and the success ratio of an object under a condition is successes / grasps over
@@ -34,12 +38,12 @@ import math
 
 from models.esf import grade_for_force, grade_table, split_force
 
-from ..context import TrialContext, TrialFailed
+from ..context import TrialContext
 from ..loop import tick_loop
-from ..schema import EsfGraspTrial
+from ..schema import EsfGraspTrial, EsfSpec
 from .base import TrialKind, TrialOutcome
 
-__all__ = ["EsfGraspKind", "HAND_CHANNELS", "protocol_grades"]
+__all__ = ["EsfGraspKind", "HAND_CHANNELS", "protocol_grades", "esf_grade_table"]
 
 #: Channels of the ``hand`` stream, in order: motor positions (rad), base-joint torques (N m
 #: as printed), the closure force F_C, the grade each torque codes (0: below contact), the
@@ -50,11 +54,21 @@ HAND_CHANNELS = ["q_thumb_rad", "q_index_rad", "q_others_rad", "tau_thumb_nm", "
                  "stim_a_hz", "stim_b_hz", "stim_c_hz", "vib_a_hz", "vib_b_hz", "vib_c_hz"]
 
 
-def protocol_grades(ctx: TrialContext) -> tuple:
-    """The protocol's grade table as :class:`models.esf.StimulationGrade` rows."""
+def esf_grade_table(esf: "EsfSpec | None") -> "tuple | None":
+    """The ``[[esf.grades]]`` table of a protocol's ``[esf]`` section as
+    :class:`models.esf.StimulationGrade` rows (the open top band ends at infinity); None
+    without an ``[esf]`` section. The trial, every device that codes grades (stimulator,
+    vibration motors) and the simulated subject's learned mapping all use this one table."""
+    if esf is None:
+        return None
     return grade_table([(g.frequency_hz, g.duty, g.force_low,
                          math.inf if g.force_high is None else g.force_high)
-                        for g in ctx.protocol.esf.grades])
+                        for g in esf.grades])
+
+
+def protocol_grades(ctx: TrialContext) -> tuple:
+    """The protocol's grade table as :class:`models.esf.StimulationGrade` rows."""
+    return esf_grade_table(ctx.protocol.esf)
 
 
 class _Grasp:
@@ -68,7 +82,7 @@ class _Grasp:
         self.stim = ctx.device(e.stimulator)
         self.vib = ctx.device(e.vibration)
         self.emg = ctx.device(e.emg)
-        self.screen = ctx.device(e.display) if e.display else None
+        self.screen = ctx.device(e.display)   # the loader requires it: the cues go there
         self.flexor = e.flexor_channel
         self.threshold = e.flexor_threshold_v
         self.contact = e.contact_torque_nm
@@ -87,8 +101,7 @@ class _Grasp:
         self.emg.read()
 
     def cue(self, cue: str, text: str) -> None:
-        if self.screen is not None:
-            self.screen.show(cue=cue, text=text, condition=self.condition)
+        self.screen.show(cue=cue, text=text, condition=self.condition)
         self.ctx.recorder.event(self.ctx.clock.now(), "cue", cue, {"text": text})
 
     def sense(self, t: float) -> None:
@@ -175,16 +188,14 @@ class EsfGraspKind(TrialKind):
             return False
 
         _, closed = tick_loop(ctx, on_close, max_duration_s=s.close_timeout_s)
-        if not state["active_seen"]:
-            raise TrialFailed(f"the flexor envelope never exceeded {g.threshold:g} V in "
-                              f"{s.close_timeout_s:g} s: no closing command")
         weights = split_force(obj.grasp_type, 1.0)
         loaded = [m for m in range(3) if weights[m] > 0]
         q0 = list(g.q)
         tau0 = sum(g.tau)
         coded = max(g.grades[m] for m in loaded)
         hold_tau = max(g.tau[m] for m in loaded)
-        g.cue("lift", f"Lift the {name} and hold it.")
+        if state["active_seen"]:
+            g.cue("lift", f"Lift the {name} and hold it.")
         lift_t = ctx.clock.now()
         slip = {"t": None}
 
@@ -196,7 +207,12 @@ class EsfGraspKind(TrialKind):
                 return True
             return False
 
-        if tau0 >= g.contact:
+        if not state["active_seen"]:
+            # the subject never closed the hand: a failed grasp like any other, counted
+            ctx.recorder.event(ctx.clock.now(), "no-close", f"the flexor envelope never "
+                               f"exceeded {g.threshold:g} V in {s.close_timeout_s:g} s")
+            outcome = "no-close"
+        elif tau0 >= g.contact:
             tick_loop(ctx, on_lift, max_duration_s=s.lift_hold_s)
             outcome = "slipped" if slip["t"] is not None else "lifted"
         else:
@@ -210,5 +226,5 @@ class EsfGraspKind(TrialKind):
                 "weight_g": obj.weight_g, "success": int(outcome == "lifted"),
                 "outcome": outcome, "closure": g.closure, "hold_torque_nm": hold_tau,
                 "peak_torque_nm": g.peak_tau, "coded_grade": coded,
-                "closed_by_subject": bool(closed),
+                "closed_by_subject": bool(closed and state["active_seen"]),
                 "slip_after_s": None if slip["t"] is None else slip["t"] - lift_t}

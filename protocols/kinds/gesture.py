@@ -5,10 +5,13 @@ Training (``gesture-calibration``)
     Paper 003 trains the ELM offline on labelled recordings of the three gestures and reports
     a training and a testing accuracy (III: "nearly 94 %" at best). Here each gesture is shown
     on the screen in turn, ``repetitions`` times; the samples of each hold (after
-    ``settle_s``) are labelled with the gesture's index; a stratified ``test_fraction`` of
-    them is held out; the ELM (``[gesture]``: hidden size, ridge, random_state) is fitted on
-    the rest, behind a standard scaler when ``scaling = "standard"``, and saved with the
-    session as ``gesture:elm``.
+    ``settle_s``) are labelled with the gesture's index. The testing accuracy is on whole
+    repetitions held out: ``ceil(test_fraction * repetitions)`` repetitions (every gesture's
+    hold of them), chosen with a seeded :class:`~sklearn.model_selection.GroupShuffleSplit`
+    over the repetition index, so that no hold has samples on both sides of the split (the
+    samples of one hold are nearly alike). The ELM (``[gesture]``: hidden size, ridge,
+    random_state) is fitted on the other repetitions, behind a standard scaler when
+    ``scaling = "standard"``, and saved with the session as ``gesture:elm``.
 
 Gesture trial (``gesture``)
     One prompted gesture: the cue, ``settle_s`` to form it, then the ``hold_s`` window whose
@@ -21,6 +24,7 @@ Gesture trial (``gesture``)
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -81,12 +85,12 @@ class _Glove:
         if seconds > 0:
             tick_loop(self.ctx, self.tick, max_duration_s=seconds)
 
-    def window(self, t0: float, t1: float) -> np.ndarray:
-        """Samples with ``t0 < t <= t1``, shape (n, 3)."""
+    def window(self, t0: float, t1: float) -> tuple[np.ndarray, np.ndarray]:
+        """Times, shape (n,), and samples, shape (n, 3), with ``t0 < t <= t1``."""
         n = self.stream.n
         t = self.stream.t[:n]
         sel = (t > t0 + 1e-9) & (t <= t1 + 1e-9)
-        return self.stream.data[:n][sel]
+        return t[sel], self.stream.data[:n][sel]
 
 
 def _scores(model: Any, X: np.ndarray, n_classes: int) -> np.ndarray:
@@ -114,30 +118,41 @@ class GestureCalibrationKind(TrialKind):
         ctx.prompter.prompt(ctx.clock.now(), "Training recording: the subject makes each "
                             f"gesture shown ({', '.join(gestures)}), {s.repetitions} times.")
         rec.cue("instruction", s.instruction)
-        windows: list[tuple[int, float, float]] = []
-        for _rep in range(s.repetitions):
+        n_test_reps = math.ceil(s.test_fraction * s.repetitions) if s.test_fraction > 0 else 0
+        if n_test_reps >= s.repetitions:
+            raise TrialFailed(f"gesture-calibration: test_fraction = {s.test_fraction:g} holds "
+                              f"out {n_test_reps} of repetitions = {s.repetitions} whole "
+                              "repetitions, leaving none to train on; expected "
+                              "ceil(test_fraction * repetitions) < repetitions")
+        windows: list[tuple[int, int, float, float]] = []
+        for rep in range(s.repetitions):
             for label, gesture in enumerate(gestures):
                 t_cue = ctx.clock.now()
                 rec.cue(f"calibrate:{gesture}", f"Make the {gesture} gesture and hold it.")
                 rec.run_for(s.settle_s + s.record_s)
-                windows.append((label, t_cue + s.settle_s, t_cue + s.settle_s + s.record_s))
+                windows.append((rep, label, t_cue + s.settle_s,
+                                t_cue + s.settle_s + s.record_s))
                 rec.cue("rest", "Relax.")
                 rec.run_for(s.rest_s)
-        parts = [(rec.window(t0, t1), label) for label, t0, t1 in windows]
-        X = np.concatenate([x for x, _ in parts])
-        y = np.concatenate([np.full(len(x), label) for x, label in parts])
+        parts = [(rec.window(t0, t1)[1], rep, label) for rep, label, t0, t1 in windows]
+        X = np.concatenate([x for x, _, _ in parts])
+        y = np.concatenate([np.full(len(x), label) for x, _, label in parts])
+        groups = np.concatenate([np.full(len(x), rep) for x, rep, _ in parts])
         missing = [gestures[k] for k in range(len(gestures)) if not np.any(y == k)]
         if missing:
             raise TrialFailed(f"the training recording has no samples of {missing}; is the "
                               "glove sending?")
         rs = g.random_state if g.random_state is not None else ctx.random_state
         if s.test_fraction > 0:
-            from sklearn.model_selection import train_test_split
+            from sklearn.model_selection import GroupShuffleSplit
 
-            Xtr, Xte, ytr, yte = train_test_split(X, y, test_size=s.test_fraction,
-                                                  stratify=y, random_state=rs)
+            split = GroupShuffleSplit(n_splits=1, test_size=s.test_fraction, random_state=rs)
+            tr, te = next(split.split(X, y, groups))
+            Xtr, ytr, Xte, yte = X[tr], y[tr], X[te], y[te]
+            test_reps = sorted(int(r) for r in np.unique(groups[te]))
         else:
             Xtr, ytr, Xte, yte = X, y, X[:0], y[:0]
+            test_reps = []
         model = make_gesture_model(g.n_hidden, g.alpha, g.scaling, rs).fit(Xtr, ytr)
         train_acc = float(np.mean(model.predict(Xtr) == ytr))
         test_acc = float(np.mean(model.predict(Xte) == yte)) if len(yte) else float("nan")
@@ -149,6 +164,7 @@ class GestureCalibrationKind(TrialKind):
         params = {"n_hidden": g.n_hidden, "alpha": g.alpha, "scaling": g.scaling,
                   "random_state": int(rs), "gestures": gestures, "features": _CHANNELS,
                   "n_train": int(len(ytr)), "n_test": int(len(yte)),
+                  "split": "repetition", "test_repetitions": test_reps,
                   "train_accuracy": train_acc, "test_accuracy": test_acc}
         ctx.save_model(MODEL_NAME, "elm", params, model)
         summary = dict(params)
@@ -185,14 +201,12 @@ class GestureKind(TrialKind):
         rec.cue(f"gesture:{gesture}", f"Make the {gesture} gesture.")
         rec.run_for(s.settle_s + s.hold_s)
         t0, t1 = t_cue + s.settle_s, t_cue + s.settle_s + s.hold_s
-        X = rec.window(t0, t1)
+        t_win, X = rec.window(t0, t1)
         if len(X) == 0:
             raise TrialFailed(f"no glove samples in the hold window {t0:.2f} .. {t1:.2f} s")
         scores = _scores(model, X, len(gestures))
         per_sample = np.argmax(scores, axis=1)
         predicted, votes = majority_vote(per_sample, scores, len(gestures))
-        t_hold = rec.stream.t[: rec.stream.n]
-        t_win = t_hold[(t_hold > t0 + 1e-9) & (t_hold <= t1 + 1e-9)]
         pred = ctx.recorder.stream("prediction", ["label"] + [f"score_{n}" for n in gestures],
                                    "label", ctx.protocol.roles[g.input].rate_hz,
                                    expected_s=s.hold_s + 1)

@@ -16,6 +16,9 @@ from typing import Any
 
 import numpy as np
 
+# models.patterns loads scikit-learn only when it fits (so that protocols.schema can read its
+# defaults cheaply); loading it with this trial kind keeps the import out of the first fit.
+import sklearn.svm  # noqa: F401
 from models.patterns import (DOFS, RELAXATION, fit_pattern_svm, pattern_state, split_recording,
                              success_ratios)
 
@@ -50,15 +53,20 @@ def session_key(ctx: TrialContext) -> str:
 
 
 def session_index(ctx: TrialContext) -> int:
-    """1-based number of this trial's recording session over the schedule (module notes)."""
-    n = 0
+    """1-based number of this trial's recording session over the schedule (module notes).
+
+    ``ctx.entry`` is an entry of the plan expanded from ``ctx.protocol`` (a resumed session
+    keeps its stored plan only when the protocol's sha256 is unchanged), so its block is one
+    of the protocol's blocks: the sessions of the blocks before it are counted, then its
+    repetition is added.
+    """
+    before = 0
     for b in ctx.protocol.blocks:
-        has_svm = any(t.kind == "motion-pattern-svm" for t in b.trials)
         if b.id == ctx.entry.block:
-            return n + ctx.entry.repetition
-        if has_svm:
-            n += b.repetitions
-    raise TrialFailed(f"block {ctx.entry.block!r} is not in the protocol")
+            break
+        if any(t.kind == "motion-pattern-svm" for t in b.trials):
+            before += b.repetitions
+    return before + ctx.entry.repetition
 
 
 def _roles(ctx: TrialContext) -> tuple[str, str]:
@@ -187,7 +195,10 @@ class MotionPatternSvmKind(TrialKind):
     threshold, steady, raw for the relaxation of (II), or transient), ``pattern``,
     ``success_ratio`` (fraction of the pattern's samples classified as that pattern),
     ``n_samples``, ``n_correct``, ``C``, ``gamma`` (V^-2) and ``cv_accuracy`` of that
-    clustering's grid search. The two SVMs are saved as
+    clustering's grid search. The training rows (I) and (II) are measured on exactly the
+    samples the SVM was fitted on (``fit_max_samples`` of the clustering's training samples,
+    spread evenly over its (pattern, group) cells; all of them when it is None); the proof
+    rows on every sample of the proof group's data set. The two SVMs are saved as
     ``motion-pattern-svm:<block>#<rep>:I`` and ``...:II``.
     """
 
@@ -221,14 +232,14 @@ class MotionPatternSvmKind(TrialKind):
                 raise TrialFailed(f"session {key}: clustering {clustering} has "
                                   f"{len(np.unique(y))} pattern(s) with data; no recording "
                                   f"crossed the {s.threshold_v:g} V threshold")
-            svm, info = fit_pattern_svm(X, y, G, c_exponents=s.c_exponents,
-                                        gamma_exponents=s.gamma_exponents,
-                                        search_max_samples=s.search_max_samples,
-                                        fit_max_samples=s.fit_max_samples)
+            svm, info, fitted = fit_pattern_svm(X, y, G, c_exponents=s.c_exponents,
+                                                gamma_exponents=s.gamma_exponents,
+                                                search_max_samples=s.search_max_samples,
+                                                fit_max_samples=s.fit_max_samples)
             ctx.save_model(f"{SVM_MODEL}:{key}:{clustering}", "svm-rbf-ovo",
                            {**info, "session_index": index, "clustering": clustering}, svm)
             summary[clustering] = info
-            evaluations = [(None, X, y)]
+            evaluations = [(None, X[fitted], y[fitted])]     # the training success ratio
             for proof in ("III", "IV"):
                 Xp, yp, _ = sets.stack(proof, [s.proof_group])
                 evaluations.append((proof, Xp, yp))
@@ -249,8 +260,4 @@ class MotionPatternSvmKind(TrialKind):
                         "n_samples": r["n_samples"], "n_correct": r["n_correct"],
                         "C": info["C"], "gamma": info["gamma"],
                         "cv_accuracy": info["cv_accuracy"]})
-        for label in ("(I,III)", "(II,III)"):
-            rows = [r for r in results if r["row"] == label]
-            n = sum(r["n_samples"] for r in rows)
-            summary[f"proof_{label}"] = (sum(r["n_correct"] for r in rows) / n) if n else None
         return TrialOutcome(summary=summary, results=results)

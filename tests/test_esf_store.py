@@ -1,0 +1,96 @@
+"""The ESF study in a shared store: a subject who never closes the hand gives counted failed
+grasps ("no-close"), and the report reads only the esf-grasp-sets rows and keeps two runs
+with the same subject ids apart."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import pytest
+
+import sessions.rig
+from analysis.report_esf import write_esf_report
+from analysis.store_io import trials_table
+from devices.sim.esf import esf_cohort
+from sessions.prompts import AutoPrompter
+from sessions.runner import run_session
+from sessions.store import StoreReader
+
+from .conftest import EXAMPLES
+from .short_session import write_short_session
+
+pytestmark = pytest.mark.slow
+
+
+def _esf_session(folder: Path, session_id: str) -> Path:
+    text = (EXAMPLES / "esf-grasp-dry-run.toml").read_text()
+    for old, new in (("repetitions = { nesf = 10, wesf = 10, wvm = 10 }",
+                      "repetitions = { nesf = 1, wesf = 1, wvm = 1 }"),
+                     ('"../../protocols/library/esf-grasp-sets.toml"', '"library:esf-grasp-sets"'),
+                     ('ids = ["sim-01", "sim-02", "amp-01"]', 'ids = ["sim-01", "amp-01"]'),
+                     ('id = "esf-grasp-dry-run"', f'id = "{session_id}"')):
+        assert text.count(old) == 1, old
+        text = text.replace(old, new)
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / f"{session_id}.toml"
+    path.write_text(text)
+    return path
+
+
+@pytest.fixture(scope="module")
+def shared_store(tmp_path_factory: pytest.TempPathFactory) -> dict:
+    root = tmp_path_factory.mktemp("esf-store")
+    store = root / "shared.sqlite"
+    first = run_session(_esf_session(root, "esf-a"), store_path=store,
+                        prompter_factory=AutoPrompter)
+    mp = pytest.MonkeyPatch()
+    try:   # a cohort too weak to cross the flexor threshold: nobody closes the hand
+        mp.setattr(sessions.rig, "esf_cohort", lambda subjects, seed: [
+            dataclasses.replace(p, effort=0.02) for p in esf_cohort(subjects, seed)])
+        weak = run_session(_esf_session(root, "esf-b"), store_path=store,
+                           prompter_factory=AutoPrompter)
+    finally:
+        mp.undo()
+    other = run_session(write_short_session(root / "force"), store_path=store,
+                        prompter_factory=AutoPrompter)
+    with StoreReader(store) as reader:
+        trials = trials_table(reader)
+    report = write_esf_report(store, root / "report")
+    return {"first": first, "weak": weak, "other": other, "trials": trials,
+            "md": (report.parent / "report.md").read_text()}
+
+
+def test_a_grasp_never_closed_is_a_counted_failure(shared_store: dict) -> None:
+    weak = shared_store["weak"]
+    assert weak.failed == 0 and weak.completed == 2 * 3 * 10
+    t = shared_store["trials"]
+    b = t[t["session"] == "esf-b"]
+    assert len(b) == 2 * 3 * 10
+    assert (b["outcome"] == "no-close").all() and (b["success"] == 0).all()
+    assert (b["closure"] == 0.0).all() and not b["closed_by_subject"].any()
+    a = t[t["session"] == "esf-a"]
+    assert len(a) == 60 and "no-close" not in set(a["outcome"]) and a["success"].sum() > 0
+
+
+def test_report_keeps_sessions_apart_and_reads_only_esf_rows(shared_store: dict) -> None:
+    md, t = shared_store["md"], shared_store["trials"]
+    assert shared_store["other"].completed > 0
+    assert {"esf-a", "esf-b", "short-run"} <= set(t["session"])     # sim-01 in all three
+    per_subject = md[md.index("## Success ratio per subject"):md.index("## Summary")]
+    for s in ("esf-b/sim-01", "esf-b/amp-01"):
+        assert f"| {s} | {'amputee' if 'amp' in s else 'healthy'} | 0.0 % (0/10) | " \
+               "0.0 % (0/10) | 0.0 % (0/10) |" in per_subject
+    a = t[(t["session"] == "esf-a") & (t["subject"] == "sim-01")]
+    cells = []
+    for cond in ("NESF", "WESF", "WVM"):
+        k = int(a.loc[a["condition"] == cond, "success"].sum())
+        cells.append(f"{10.0 * k:.1f} % ({k}/10)")
+    assert f"| esf-a/sim-01 | healthy | {' | '.join(cells)} |" in per_subject
+    assert "short-run" not in per_subject and "| sim-01 |" not in per_subject
+    healthy = md[md.index("## Healthy subjects"):md.index("## Amputee")]
+    assert "(esf-a/sim-01, esf-b/sim-01)" in healthy
+    total = [ln for ln in healthy.splitlines() if ln.startswith("| all objects |")][0]
+    assert total.count("/20)") == 3              # 2 sessions x 10 objects, no other rows
+    amputee = md[md.index("## Amputee"):md.index("## Success ratio per subject")]
+    assert "(esf-a/amp-01, esf-b/amp-01)" in amputee
