@@ -133,6 +133,8 @@ class StimulationLimits:
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"{name} must be a positive number; got {v!r}")
+        if self.max_duty > 1.0:
+            raise ValueError(f"max_duty is a fraction of the cycle (at most 1); got {self.max_duty!r}")
         if self.max_current_ma > 8.0 or self.max_voltage_v > 20.0 or self.max_frequency_hz > 120.0:
             raise ValueError("stimulation caps may only be stricter than 8 mA, 20 V and 120 Hz; "
                              f"got {self.max_current_ma} mA, {self.max_voltage_v} V, "

@@ -240,7 +240,8 @@ def role_limits(kind: str, limits: dict[str, Any]) -> Any:
         return None
     module, name = target.split(":")
     cls = getattr(importlib.import_module(module), name)
-    known = [f.name for f in dataclasses.fields(cls)]
+    # channel and motor counts follow from the protocol's role, they are not limits
+    known = [f.name for f in dataclasses.fields(cls) if f.name not in ("n_channels", "n_motors")]
     for key in limits:
         if key not in known:
             raise ValueError(f"unknown limit {key!r} for a '{kind}' role; expected one of "
@@ -257,6 +258,10 @@ def _check_binding(role: str, kind: str, binding: Any, path: Path) -> None:
                 f"devices.{role}.driver: driver {binding.driver!r} cannot be a '{kind}' role (it "
                 f"serves {', '.join(allowed)}); for '{kind}' use "
                 f"{', '.join(repr(d) for d in ['simulated', *able])}", path)
+    if binding.driver == "simulated" and binding.silence_s is not None:
+        raise ProtocolError(f"devices.{role}.silence_s: a simulated device cannot go silent, so "
+                            "it has no input watchdog; remove silence_s or bind a real driver",
+                            path)
     if binding.safe is not None and kind not in ("hand", "prosthetic-hand", "gripper"):
         raise ProtocolError(f"devices.{role}.safe: only hands and grippers have a choice of safe "
                             f"state; '{role}' is a '{kind}' role", path)

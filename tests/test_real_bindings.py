@@ -553,3 +553,24 @@ def test_devices_check_command_line_on_a_serial_port(tmp_path: Path,
                      r"answered '.+' in [0-9.]+ ms$", line), line
     assert main(["devices", "check", str(path), "--seconds", "inf"]) == 2
     assert "--seconds: expected a positive number of seconds; got inf" in capsys.readouterr().err
+
+
+def test_limits_and_watchdog_keys_that_do_not_apply_are_refused(tmp_path: Path) -> None:
+    from devices.safety import StimulationLimits
+    from sessions.schema import role_limits
+
+    path = _session(tmp_path, f"""\
+        emg = {{ driver = "myo", address = "{ADDRESS}" }}
+        imu = {{ driver = "myo", address = "{ADDRESS}" }}
+        screen = {{ driver = "simulated", silence_s = 1.0 }}
+        """)
+    with pytest.raises(ProtocolError, match=r"devices\.screen\.silence_s: a simulated device "
+                                            r"cannot go silent"):
+        load_session(path)
+    with pytest.raises(ValueError, match=r"unknown limit 'n_channels' for a 'stimulator' role; "
+                                         r"expected one of max_current_ma"):
+        role_limits("stimulator", {"n_channels": 2})
+    assert role_limits("stimulator", {"max_current_ma": 4}).max_current_ma == 4
+    with pytest.raises(ValueError, match=r"max_duty is a fraction of the cycle \(at most 1\); "
+                                         r"got 1\.5"):
+        StimulationLimits(max_duty=1.5)
