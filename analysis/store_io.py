@@ -132,6 +132,11 @@ def _force_level_rows(reader: StoreReader, attempt: dict[str, Any],
     return rows
 
 
+def _without_conditions(row: dict[str, Any], attempt: dict[str, Any]) -> dict[str, Any]:
+    """``row`` without the keys that are the attempt's condition columns (not repeated)."""
+    return {k: v for k, v in row.items() if k not in attempt["conditions"]}
+
+
 def _cursor_trace(reader: StoreReader, attempt_id: int) -> tuple[np.ndarray, np.ndarray]:
     stream = reader.stream(attempt_id, "cursor")
     return stream.t_s, stream.data[:, :2]
@@ -166,7 +171,7 @@ def _reach_rows(reader: StoreReader, attempt: dict[str, Any],
                "throughput_bps": m["throughput_bps"], "duration_s": m["duration_s"],
                "compensation": res["compensation"], "angle_rad": res["angle_rad"],
                "onset_s": res["onset_s"]}
-        rows.append({k: v for k, v in row.items() if k not in attempt["conditions"]})
+        rows.append(_without_conditions(row, attempt))
     return rows
 
 
@@ -184,7 +189,7 @@ def _hold_rows(reader: StoreReader, attempt: dict[str, Any],
                "decoder": res["decoder"], "mean_distance": m["mean_distance"],
                "max_distance": m["max_distance"], "duration_s": res["end_s"] - res["start_s"],
                "start_s": res["start_s"]}
-        rows.append({k: v for k, v in row.items() if k not in attempt["conditions"]})
+        rows.append(_without_conditions(row, attempt))
     return rows
 
 
@@ -194,15 +199,29 @@ GLOVE_COLUMNS = ["phase", "object", "mse_rbf_n2", "mse_bp_n2", "f_ref_n", "sourc
                  "n_train", "n_holdout"]
 
 
-def _glove_rows(reader: StoreReader, attempt: dict[str, Any],
-                results: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    """Rows of the glove study's trials (calibration, verification, comparison, reference,
-    aan): the metrics the trial computed from its paired EMG/FSR data, as stored."""
-    rows = []
-    for res in results:
-        row = {k: res.get(k) for k in GLOVE_COLUMNS}
-        rows.append({k: v for k, v in row.items() if k not in attempt["conditions"]})
-    return rows
+def stored_rows(kind: str, columns: list[str], required: tuple[str, ...] = ()) -> RowBuilder:
+    """A row builder for trials whose result rows already hold their metrics, as the trial
+    computed them: each row takes ``columns`` (missing ones empty), without the condition
+    columns; a row lacking one of ``required`` is an :class:`AnalysisError` naming the
+    attempt."""
+    def build(reader: StoreReader, attempt: dict[str, Any],
+              results: list[dict[str, Any]]) -> list[dict[str, Any]]:
+        rows = []
+        for res in results:
+            missing = [k for k in required if k not in res]
+            if missing:
+                raise AnalysisError(f"attempt {attempt['id']} (subject {attempt['subject']!r}): "
+                                    f"{kind} result row lacks {missing}")
+            rows.append(_without_conditions({k: res.get(k) for k in columns}, attempt))
+        return rows
+
+    build.__doc__ = f"Rows of a completed ``{kind}`` attempt: its stored result rows."
+    return build
+
+
+#: Rows of the glove study's trials (calibration, verification, comparison, reference, aan):
+#: the metrics the trial computed from its paired EMG/FSR data, as stored.
+_glove_rows = stored_rows("glove-study", GLOVE_COLUMNS)
 
 
 #: Columns of a ``gesture`` row (smart-glove study, paper 003), in order.
@@ -211,20 +230,11 @@ GESTURE_COLUMNS = ["gesture", "label", "repetition", "predicted", "predicted_lab
                    "hold_start_s", "hold_end_s"]
 
 
-def _gesture_rows(reader: StoreReader, attempt: dict[str, Any],
-                  results: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    """The row of a completed ``gesture`` trial: the prompted gesture, the ELM's majority
-    vote over the hold window (``predicted``), ``correct`` (0/1), the fraction of the window's
-    samples classified correctly, and the gripper command it sent (``gripper_sent`` 0 when
-    rate-limited or ``none``)."""
-    rows = []
-    for res in results:
-        missing = [k for k in ("gesture", "predicted", "correct") if k not in res]
-        if missing:
-            raise AnalysisError(f"attempt {attempt['id']}: gesture result row lacks {missing}")
-        row = {k: res.get(k) for k in GESTURE_COLUMNS}
-        rows.append({k: v for k, v in row.items() if k not in attempt["conditions"]})
-    return rows
+#: The row of a completed ``gesture`` trial: the prompted gesture, the ELM's majority vote over
+#: the hold window (``predicted``), ``correct`` (0/1), the fraction of the window's samples
+#: classified correctly, and the gripper command it sent (``gripper_sent`` 0 when rate-limited
+#: or ``none``).
+_gesture_rows = stored_rows("gesture", GESTURE_COLUMNS, ("gesture", "predicted", "correct"))
 
 
 #: Kind of a measurement trial -> function building its ``trials_table`` rows.
@@ -248,19 +258,9 @@ PATTERN_COLUMNS = ["session_index", "session_key", "row", "training", "proof", "
                    "cv_accuracy"]
 
 
-def _pattern_rows(reader: StoreReader, attempt: dict[str, Any],
-                  results: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    """Rows of a completed ``motion-pattern-svm`` attempt: one per (Table 6 row, pattern), as
-    the trial computed them from the session's recordings."""
-    rows = []
-    for res in results:
-        missing = [k for k in PATTERN_COLUMNS if k not in res]
-        if missing:
-            raise AnalysisError(f"attempt {attempt['id']} (subject {attempt['subject']!r}): "
-                                f"motion-pattern-svm result row lacks {missing}")
-        row = {k: res[k] for k in PATTERN_COLUMNS}
-        rows.append({k: v for k, v in row.items() if k not in attempt["conditions"]})
-    return rows
+#: Rows of a completed ``motion-pattern-svm`` attempt: one per (Table 6 row, pattern), as the
+#: trial computed them from the session's recordings.
+_pattern_rows = stored_rows("motion-pattern-svm", PATTERN_COLUMNS, tuple(PATTERN_COLUMNS))
 
 
 KIND_ROWS["motion-pattern-svm"] = _pattern_rows
@@ -278,18 +278,9 @@ ESF_COLUMNS = ["object", "condition", "repetition", "grasp_type", "target_grade"
                "coded_grade", "slip_after_s", "duration_s", "closed_by_subject"]
 
 
-def _esf_rows(reader: StoreReader, attempt: dict[str, Any],
-              results: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    """The row of a completed ``esf-grasp`` trial: one grasp, as the trial measured it."""
-    rows = []
-    for res in results:
-        missing = [k for k in ("object", "condition", "repetition", "success") if k not in res]
-        if missing:
-            raise AnalysisError(f"attempt {attempt['id']} (subject {attempt['subject']!r}): "
-                                f"esf-grasp result row lacks {missing}")
-        row = {k: res.get(k) for k in ESF_COLUMNS}
-        rows.append({k: v for k, v in row.items() if k not in attempt["conditions"]})
-    return rows
+#: The row of a completed ``esf-grasp`` trial: one grasp, as the trial measured it.
+_esf_rows = stored_rows("esf-grasp", ESF_COLUMNS, ("object", "condition", "repetition",
+                                                   "success"))
 
 
 KIND_ROWS["esf-grasp"] = _esf_rows
