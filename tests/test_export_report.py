@@ -516,3 +516,16 @@ def test_report_needs_a_completed_tracking_trial(tmp_path: Path) -> None:
     store = tiny_store(tmp_path / "s.sqlite", kind="rest", results=[])
     with pytest.raises(AnalysisError, match=r"has no completed 'track-force-levels' trial"):
         write_report(store, tmp_path / "rep")
+
+
+def test_stored_result_rows_name_what_a_row_lacks_and_drop_condition_columns() -> None:
+    from analysis.store_io import KIND_ROWS
+
+    attempt = {"id": 7, "subject": "S01", "conditions": {"condition": "WESF"}}
+    with pytest.raises(AnalysisError, match=r"attempt 7 \(subject 'S01'\): esf-grasp result row "
+                                            r"lacks \['repetition', 'success'\]"):
+        KIND_ROWS["esf-grasp"](None, attempt, [{"object": "G1", "condition": "WESF"}])
+    rows = KIND_ROWS["esf-grasp"](None, attempt, [{"object": "G1", "condition": "WESF",
+                                                   "repetition": 2, "success": 1}])
+    assert rows[0]["object"] == "G1" and rows[0]["success"] == 1 and "condition" not in rows[0]
+    assert rows[0]["slip_after_s"] is None          # a column the trial did not fill is empty
