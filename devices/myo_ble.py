@@ -388,8 +388,8 @@ class MyoArmband(Device):
         self.close()
 
     def safe_state(self) -> None:
-        """Stop the vibration motor (never blocks)."""
-        self._send_nowait(vibrate_command("none"), "vibration stop", quiet=True)
+        """Stop the vibration motor (never blocks; never dropped for the pending cap)."""
+        self._send_nowait(vibrate_command("none"), "vibration stop", quiet=True, safe=True)
 
     def read_battery(self, timeout_s: float = 2.0) -> int:
         """Read the battery level now (percent). Blocks up to ``timeout_s``: not for the loop."""
@@ -663,8 +663,10 @@ class MyoArmband(Device):
 
     # -- commands from the control thread -----------------------------------------------------------
 
-    def _send_nowait(self, payload: bytes, what: str, quiet: bool = False) -> bool:
-        """Queue a command for the BLE thread; never waits. False if it was dropped."""
+    def _send_nowait(self, payload: bytes, what: str, quiet: bool = False,
+                     safe: bool = False) -> bool:
+        """Queue a command for the BLE thread; never waits. False if it was dropped. A
+        ``safe`` command (vibration stop) is never dropped for the pending-writes cap."""
         loop = self._loop
         if loop is None or not self._connected:
             self._count("dropped_commands")
@@ -672,7 +674,7 @@ class MyoArmband(Device):
                 "%s: %s not sent: the Myo is not connected", self.role, what)
             return False
         with self._pending_lock:
-            if self._pending_writes >= _MAX_PENDING_WRITES:
+            if self._pending_writes >= _MAX_PENDING_WRITES and not safe:
                 self._count("dropped_commands")
                 logger.warning("%s: %s dropped: %d commands already wait for the radio",
                                self.role, what, self._pending_writes)
@@ -689,7 +691,7 @@ class MyoArmband(Device):
 
     def _vibrate(self, on_s: float) -> None:
         if on_s <= 0:
-            self._send_nowait(vibrate_command("none"), "vibration stop", quiet=True)
+            self._send_nowait(vibrate_command("none"), "vibration stop", quiet=True, safe=True)
             return
         total_ms = min(max(1, round(on_s * 1000)), 6 * 65535)
         steps = []

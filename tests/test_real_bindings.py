@@ -574,3 +574,14 @@ def test_limits_and_watchdog_keys_that_do_not_apply_are_refused(tmp_path: Path) 
     with pytest.raises(ValueError, match=r"max_duty is a fraction of the cycle \(at most 1\); "
                                          r"got 1\.5"):
         StimulationLimits(max_duty=1.5)
+
+
+def test_the_driver_names_of_session_scripts_are_the_registered_drivers() -> None:
+    import typing
+
+    from devices.serial import DRIVERS
+    from sessions.schema import DRIVER_ROLES, SerialBinding
+
+    serial_names = set(typing.get_args(SerialBinding.model_fields["driver"].annotation))
+    assert serial_names == set(DRIVERS)
+    assert set(DRIVER_ROLES) == serial_names | {"myo"}
