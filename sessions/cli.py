@@ -96,6 +96,12 @@ def _cmd_validate(args: argparse.Namespace) -> int:
         print(f"ok: session '{s.model.session.id}' runs protocol '{s.protocol.model.protocol.id}' "
               f"for {len(s.model.subjects.ids)} subjects: {len(plan)} plan entries; roles bound: "
               + ", ".join(f"{r}={b.driver}" for r, b in s.model.devices.items()))
+        sch = s.model.schedule
+        changed = [f"{b} repetitions {n}" for b, n in sch.repetitions.items()] + \
+                  [f"{b} rest_after_s {v:g}" for b, v in sch.rest_after_s.items()]
+        if changed:
+            print(f"   schedule changed by the session script: {', '.join(changed)}"
+                  + (f" ({sch.note})" if sch.note else ""))
     else:
         p = parse_protocol(data, text, args.file)
         n = len(expand_plan(p.model, ["S1"], 0))

@@ -585,3 +585,15 @@ def test_the_driver_names_of_session_scripts_are_the_registered_drivers() -> Non
     serial_names = set(typing.get_args(SerialBinding.model_fields["driver"].annotation))
     assert serial_names == set(DRIVERS)
     assert set(DRIVER_ROLES) == serial_names | {"myo"}
+
+
+def test_validate_says_what_the_session_script_changed_in_the_schedule(
+        capsys: pytest.CaptureFixture) -> None:
+    from sessions.cli import main
+
+    assert main(["validate", str(ROOT / "sessions" / "examples" / "esf-grasp-dry-run.toml")]) == 0
+    out = capsys.readouterr().out
+    assert ("schedule changed by the session script: nesf repetitions 10, wesf repetitions 10, "
+            "wvm repetitions 10 (10 grasps of every object per condition instead of the paper's "
+            "500)") in out
+    assert ": 900 plan entries;" in out
