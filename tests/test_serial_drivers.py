@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 
 import numpy as np
 import pytest
@@ -34,23 +34,6 @@ def wait_for(cond: Callable[[], bool], timeout_s: float = 2.0) -> bool:
 def commands(emu: LineDeviceEmulator, tag: str) -> list[list[str]]:
     """Arguments of every ``tag`` command the emulator received (sequence numbers dropped)."""
     return [f[2:] for f in emu.received if f[0] == tag]
-
-
-@pytest.fixture
-def emulators() -> Iterator[list[LineDeviceEmulator]]:
-    started: list[LineDeviceEmulator] = []
-    yield started
-    for e in started:
-        e.stop()
-
-
-@pytest.fixture
-def start(emulators: list[LineDeviceEmulator]) -> Callable[..., LineDeviceEmulator]:
-    def _start(cls: type[LineDeviceEmulator], **kw: object) -> LineDeviceEmulator:
-        emu = cls(**kw).start_pty()
-        emulators.append(emu)
-        return emu
-    return _start
 
 
 # -- soft glove ---------------------------------------------------------------------------

@@ -6,37 +6,18 @@ from __future__ import annotations
 
 import os
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 
 import pytest
 
 from devices.base import DeviceError
 from devices.serial import SerialHand, SerialSoftGlove, SerialVibrationMotor
-from devices.serial.emulators import (HandEmulator, LineDeviceEmulator, SoftGloveEmulator,
+from devices.serial.emulators import (HandEmulator, SoftGloveEmulator,
                                       VibroMotorEmulator)
 
 from .test_serial_drivers import commands, wait_for
 
 FAST = {"boot_timeout_s": 2.0, "reconnect_delay_s": 0.05, "reconnect_max_delay_s": 0.2}
-
-
-@pytest.fixture
-def emulators() -> Iterator[list[LineDeviceEmulator]]:
-    started: list[LineDeviceEmulator] = []
-    yield started
-    for e in started:
-        e.stop()
-
-
-@pytest.fixture
-def start(emulators: list[LineDeviceEmulator]) -> Callable[..., LineDeviceEmulator]:
-    def _start(cls: type[LineDeviceEmulator], tcp: bool = False,
-               **kw: object) -> LineDeviceEmulator:
-        emu = cls(**kw)
-        emu.start_tcp() if tcp else emu.start_pty()
-        emulators.append(emu)
-        return emu
-    return _start
 
 
 def test_lines_written_in_pieces_are_assembled(start: Callable) -> None:
