@@ -5,6 +5,7 @@
 
 from __future__ import annotations
 
+import textwrap
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -41,4 +42,22 @@ def write_short_session(folder: Path, name: str = "session.toml",
         text = replace_once(text, old, new)
     path = folder / name
     path.write_text(text + append)
+    return path
+
+
+def library_session(path: Path, protocol: str, devices: str, *, subject: str = "sim-01",
+                    simulated: bool = True, extra: str = "") -> Path:
+    """Write a one-subject session script at ``path`` for the library protocol ``protocol``
+    (its file stem), binding the roles with the TOML lines ``devices``, followed by ``extra``
+    (e.g. a ``[schedule]`` table). The session id is the file stem."""
+    path.write_text(textwrap.dedent(f"""\
+        [session]
+        id = "{path.stem}"
+        study = "{protocol}"
+        protocol = "{ROOT / 'protocols' / 'library' / (protocol + '.toml')}"
+        [subjects]
+        ids = ["{subject}"]
+        simulated = {str(simulated).lower()}
+        [devices]
+        """) + textwrap.dedent(devices) + extra)
     return path

@@ -23,7 +23,7 @@ from sessions.schema import load_session
 from sessions.store import StoreReader
 
 from .fakes.fake_myo import FakeAir, FakeMyo
-from .short_session import ROOT
+from .short_session import ROOT, library_session
 
 ADDRESS = "D4:0A:1E:00:00:01"
 
@@ -137,55 +137,33 @@ def test_bad_bindings_name_the_role_and_the_field(tmp_path: Path, devices: str,
 
 def test_limits_come_from_the_session_script_and_cannot_be_loosened_by_a_protocol(
         tmp_path: Path) -> None:
-    protocol = ROOT / "protocols" / "library" / "aan-grasp.toml"
-    path = tmp_path / "s.toml"
-    base = textwrap.dedent(f"""\
-        [session]
-        id = "limits"
-        study = "aan-grasp"
-        protocol = "{protocol}"
-        [subjects]
-        ids = ["sim-01"]
-        simulated = true
-        [devices]
-        emg = {{ driver = "simulated" }}
-        screen = {{ driver = "simulated" }}
-        """)
-    path.write_text(base + 'glove = { driver = "simulated", limits = { max_finger_force_n = 4 } }\n')
+    base = 'emg = { driver = "simulated" }\nscreen = { driver = "simulated" }\n'
+    path = library_session(tmp_path / "limits.toml", "aan-grasp", base + 'glove = { driver = '
+                           '"simulated", limits = { max_finger_force_n = 4 } }\n')
     loaded = load_session(path)
     rig = SessionRig(loaded.protocol.model, dict(loaded.model.devices), 0)
     glove = rig.devices["glove"]
     assert glove.limits == GloveLimits(max_finger_force_n=4.0)
     assert glove.command_forces([30.0, 2.0, float("nan")]) == [4.0, 2.0, 0.0]
-    path.write_text(base + 'glove = { driver = "simulated", limits = { max_finger_force = 4 } }\n')
+    library_session(path, "aan-grasp", base + 'glove = { driver = "simulated", limits = { '
+                    'max_finger_force = 4 } }\n')
     with pytest.raises(ProtocolError, match=r"devices\.glove\.limits: unknown limit "
                                             r"'max_finger_force'.*Did you mean 'max_finger_force_n'"):
         load_session(path)
 
 
 def test_schedule_in_the_session_script_shortens_named_blocks(tmp_path: Path) -> None:
-    protocol = ROOT / "protocols" / "library" / "target-acquisition.toml"
-    path = tmp_path / "s.toml"
-    head = textwrap.dedent(f"""\
-        [session]
-        id = "short"
-        study = "target-acquisition"
-        protocol = "{protocol}"
-        [subjects]
-        ids = ["sim-01"]
-        simulated = true
-        [devices]
-        emg = {{ driver = "simulated" }}
-        imu = {{ driver = "simulated" }}
-        screen = {{ driver = "simulated" }}
-        """)
-    path.write_text(head + '[schedule]\nrepetitions = { target-acquisition = 2 }\n'
-                    'note = "two of each cell"\n')
+    devices = ('emg = { driver = "simulated" }\nimu = { driver = "simulated" }\n'
+               'screen = { driver = "simulated" }\n')
+    path = library_session(tmp_path / "short.toml", "target-acquisition", devices,
+                           extra='[schedule]\nrepetitions = { target-acquisition = 2 }\n'
+                                 'note = "two of each cell"\n')
     loaded = load_session(path)
     blocks = {b.id: b for b in loaded.protocol.model.blocks}
     assert blocks["target-acquisition"].repetitions == 2
     assert blocks["training"].repetitions == 1
-    path.write_text(head + '[schedule]\nrepetitions = { target-aquisition = 2 }\n')
+    library_session(path, "target-acquisition", devices,
+                    extra='[schedule]\nrepetitions = { target-aquisition = 2 }\n')
     with pytest.raises(ProtocolError, match=r"schedule\.repetitions\.target-aquisition: protocol "
                                             r"'target-acquisition' has no block.*Did you mean"):
         load_session(path)
@@ -304,22 +282,12 @@ def test_stream_stats_counts_gaps_and_missing_samples() -> None:
 
 
 def test_hand_safe_state_is_configured_per_device(tmp_path: Path) -> None:
-    protocol = ROOT / "protocols" / "library" / "force-level-tracking.toml"
-    path = tmp_path / "s.toml"
-    path.write_text(textwrap.dedent(f"""\
-        [session]
-        id = "safe-open"
-        study = "force-level-tracking"
-        protocol = "{protocol}"
-        [subjects]
-        ids = ["sim-01"]
-        simulated = true
-        [devices]
-        emg = {{ driver = "simulated" }}
-        hand = {{ driver = "simulated", safe = "open", limits = {{ max_joint_velocity_rad_s = 2.0 }} }}
-        vibration = {{ driver = "simulated" }}
-        screen = {{ driver = "simulated" }}
-        """))
+    path = library_session(tmp_path / "safe-open.toml", "force-level-tracking", """\
+        emg = { driver = "simulated" }
+        hand = { driver = "simulated", safe = "open", limits = { max_joint_velocity_rad_s = 2.0 } }
+        vibration = { driver = "simulated" }
+        screen = { driver = "simulated" }
+        """)
     loaded = load_session(path)
     rig = SessionRig(loaded.protocol.model, dict(loaded.model.devices), 0)
     profile = rig.cohort(["sim-01"], 0)[0]
@@ -336,21 +304,9 @@ def test_hand_safe_state_is_configured_per_device(tmp_path: Path) -> None:
 # -- serial devices on emulated ports ------------------------------------------------------------
 
 def _aan_session(tmp: Path, glove: str) -> Path:
-    protocol = ROOT / "protocols" / "library" / "aan-grasp.toml"
-    path = tmp / "aan.toml"
-    path.write_text(textwrap.dedent(f"""\
-        [session]
-        id = "glove-bench"
-        study = "aan-grasp"
-        protocol = "{protocol}"
-        [subjects]
-        ids = ["sim-01"]
-        simulated = true
-        [devices]
-        emg = {{ driver = "simulated" }}
-        screen = {{ driver = "simulated" }}
-        """) + glove + "\n")
-    return path
+    return library_session(tmp / "glove-bench.toml", "aan-grasp",
+                           'emg = { driver = "simulated" }\nscreen = { driver = "simulated" }\n'
+                           + glove + "\n")
 
 
 def test_a_soft_glove_on_a_serial_port_is_capped_by_the_session_script(tmp_path: Path) -> None:
@@ -417,20 +373,11 @@ def test_a_real_armband_with_a_simulated_glove_for_a_real_subject(
     from devices.clock import WallClock
     from devices.sim.glove import GloveWorld
 
-    protocol = ROOT / "protocols" / "library" / "aan-grasp.toml"
-    path = tmp_path / "mixed.toml"
-    path.write_text(textwrap.dedent(f"""\
-        [session]
-        id = "mixed"
-        study = "aan-grasp"
-        protocol = "{protocol}"
-        [subjects]
-        ids = ["P07"]
-        [devices]
+    path = library_session(tmp_path / "mixed.toml", "aan-grasp", f"""\
         emg = {{ driver = "myo", address = "{ADDRESS}" }}
         glove = {{ driver = "simulated", limits = {{ max_finger_force_n = 6 }} }}
         screen = {{ driver = "simulated" }}
-        """))
+        """, subject="P07", simulated=False)
     air = FakeAir(FakeMyo(ADDRESS, speed=1.0))
     monkeypatch.setitem(drivers.BLE_BACKENDS, "client", air.client_backend)
     monkeypatch.setitem(drivers.BLE_BACKENDS, "scanner", air.scanner_backend)
@@ -503,22 +450,12 @@ def test_run_with_an_unplugged_device_is_one_message_and_closes_what_it_opened(
 
     emu = VibroMotorEmulator().start_pty()
     try:
-        protocol = ROOT / "protocols" / "library" / "force-level-tracking.toml"
-        path = tmp_path / "s.toml"
-        path.write_text(textwrap.dedent(f"""\
-            [session]
-            id = "unplugged"
-            study = "force-level-tracking"
-            protocol = "{protocol}"
-            [subjects]
-            ids = ["sim-01"]
-            simulated = true
-            [devices]
+        path = library_session(tmp_path / "unplugged.toml", "force-level-tracking", f"""\
             emg = {{ driver = "simulated" }}
             vibration = {{ driver = "vibro-motor", port = "{emu.port}" }}
             hand = {{ driver = "serial-hand", port = "/dev/ttyHANDLAB7" }}
             screen = {{ driver = "simulated" }}
-            """))
+            """)
         store = tmp_path / "s.sqlite"
         assert main(["run", str(path), "--store", str(store), "-q"]) == 1
         err = capsys.readouterr().err

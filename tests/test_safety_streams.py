@@ -5,7 +5,6 @@ command streams through the rig's devices, the same objects the trial kinds use)
 from __future__ import annotations
 
 import math
-import textwrap
 from pathlib import Path
 
 from hypothesis import given, settings
@@ -14,25 +13,15 @@ from hypothesis import strategies as st
 from sessions.rig import SessionRig
 from sessions.schema import load_session
 
-from .short_session import ROOT
+from .short_session import library_session
 
 ANY_FLOAT = st.one_of(st.floats(allow_nan=True, allow_infinity=True),
                       st.floats(-1e3, 1e3), st.sampled_from([0.0, -0.0, 1e308, -1e308]))
 
 
 def _rig(tmp: Path, protocol: str, devices: str) -> SessionRig:
-    path = tmp / "s.toml"
-    path.write_text(textwrap.dedent(f"""\
-        [session]
-        id = "streams"
-        study = "x"
-        protocol = "{ROOT / 'protocols' / 'library' / protocol}"
-        [subjects]
-        ids = ["sim-01"]
-        simulated = true
-        [devices]
-        """) + textwrap.dedent(devices))
-    loaded = load_session(path)
+    loaded = load_session(library_session(tmp / "streams.toml", protocol.removesuffix(".toml"),
+                                          devices))
     return SessionRig(loaded.protocol.model, dict(loaded.model.devices), 0)
 
 
