@@ -7,30 +7,27 @@ import time
 from typing import Any
 
 from devices.base import Device, InputDevice
-from devices.safety import GloveLimits, HandLimits, VibrationLimits
+from devices.safety import (GloveLimits, GripperLimits, HandLimits, ProstheticHandLimits,
+                            StimulationLimits, VibrationLimits, VibrationMotorLimits)
 from devices.sim.armband import ArmbandWorld, armband_cohort
-from devices.sim.drivers import (SimDisplay, SimEmg, SimGlove, SimHand, SimImu, SimVibration,
-                                 WorldHolder)
+from devices.sim.drivers import (SimDisplay, SimEmg, SimGlove, SimHand, SimImu,
+                                 SimProstheticHand, SimStimulator, SimVibration,
+                                 SimVibrationMotors, WorldHolder)
+from devices.sim.esf import EsfObject, EsfWorld, esf_cohort
 from devices.sim.glove import GloveWorld, glove_cohort
 from devices.sim.hand import GraspObject
 from devices.sim.patterns import PatternWorld, pattern_cohort
-from devices.sim.subject import default_cohort
-from devices.sim.world import SimWorld
-from devices.safety import GripperLimits
 from devices.sim.smart_glove import (SimGripper, SimSmartGlove, SmartGloveWorld,
                                      smart_glove_cohort)
-from protocols.schema import GripperRole, SmartGloveRole
+from devices.sim.subject import default_cohort
+from devices.sim.world import SimWorld
 from protocols.context import TrialFailed
-from protocols.schema import (DisplayRole, EmgRole, GloveRole, HandRole, ImuRole, Protocol,
-                              VibrotactileRole)
+from protocols.schema import (DisplayRole, EmgRole, GloveRole, GripperRole, HandRole, ImuRole,
+                              Protocol, ProstheticHandRole, SmartGloveRole, StimulatorRole,
+                              VibrationMotorsRole, VibrotactileRole)
 from sessions.drivers import DriverFactory
 from sessions.estop import EmergencyStop
 from sessions.schema import role_limits
-
-from devices.safety import ProstheticHandLimits, StimulationLimits, VibrationMotorLimits
-from devices.sim.drivers import SimProstheticHand, SimStimulator, SimVibrationMotors
-from devices.sim.esf import EsfObject, EsfWorld, esf_cohort
-from protocols.schema import ProstheticHandRole, StimulatorRole, VibrationMotorsRole
 
 __all__ = ["SessionRig"]
 
@@ -107,7 +104,7 @@ class SessionRig:
 
     def cohort(self, subjects: list[str], seed: int) -> list[Any]:
         """Simulated people for this rig's kind of world."""
-        if getattr(self, "stimulator", None) is not None:
+        if self.stimulator is not None:
             return esf_cohort(subjects, seed)
         if self.smart_glove is not None:
             return smart_glove_cohort(subjects, seed)
