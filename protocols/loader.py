@@ -13,7 +13,8 @@ from typing import Any, TypeVar
 from pydantic import BaseModel, ValidationError
 
 from .errors import ProtocolError, did_you_mean, format_key_path
-from .schema import (TRIAL_KINDS, AssistGraspTrial, EstimatorCalibrationTrial,
+from .schema import (ESF_CONDITIONS, TRIAL_KINDS, AssistGraspTrial, EsfGraspTrial,
+                     EstimatorCalibrationTrial, GestureCalibrationTrial, GestureTrial,
                      GraspEstimateTrial, HoldPostureTrial, Protocol, ReachTargetTrial,
                      ReferenceForceTrial, ScreenGuidedCalibrationTrial, TrackForceLevelsTrial)
 
@@ -326,7 +327,6 @@ def _check_named(key: str, kind: str, field: str, value: str | None, factors: di
             f"{', '.join(declared) or 'none'}.{did_you_mean(value, declared)}", path)
 
 
-from .schema import GestureCalibrationTrial, GestureTrial  # noqa: E402
 
 
 def _check_gesture(p: Protocol, path: str | Path) -> None:
@@ -359,7 +359,6 @@ def _check_gesture(p: Protocol, path: str | Path) -> None:
                                         "(gesture.output)", path)
 
 
-from .schema import ESF_CONDITIONS, EsfGraspTrial  # noqa: E402
 
 _ESF_OBJECT_KEYS = ("grasp_type", "target_grade", "weight_g", "friction")
 

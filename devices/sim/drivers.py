@@ -13,9 +13,11 @@ from typing import Any
 
 import numpy as np
 
-from ..base import (Display, EmgSource, GloveActuator, HandActuator, ImuSource, SampleBlock,
+from ..base import (Display, ElectrotactileStimulator, EmgSource, GloveActuator, HandActuator,
+                    ImuSource, ProstheticHand, SampleBlock, VibrationMotorArray,
                     VibrotactileActuator)
-from ..safety import GloveLimits, HandLimits, VibrationLimits
+from ..safety import (GloveLimits, HandLimits, ProstheticHandLimits, StimulationCommand,
+                      StimulationLimits, VibrationLimits, VibrationMotorLimits)
 
 __all__ = ["WorldHolder", "SimEmg", "SimImu", "SimHand", "SimGlove", "SimVibration", "SimDisplay",
            "SimStimulator", "SimProstheticHand", "SimVibrationMotors"]
@@ -138,10 +140,6 @@ class SimDisplay(Display):
 
 
 # -- ESF grasp study (paper 001): stimulator, prosthetic hand, vibration motors -------------------
-
-from ..base import ElectrotactileStimulator, ProstheticHand, VibrationMotorArray  # noqa: E402
-from ..safety import (ProstheticHandLimits, StimulationCommand, StimulationLimits,  # noqa: E402
-                      VibrationMotorLimits)
 
 
 class SimStimulator(ElectrotactileStimulator):
