@@ -7,7 +7,7 @@ import numbers
 
 import pandas as pd
 
-from analysis.stats import RM_ANOVA_COLUMNS, StatsError
+from handlab.analysis.stats import RM_ANOVA_COLUMNS, StatsError
 
 __all__ = ["anova_sentences", "format_df", "format_f", "format_p"]
 

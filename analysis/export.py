@@ -33,9 +33,9 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from analysis.errors import AnalysisError
-from analysis.store_io import attempts_table, trials_table
-from sessions.store import StoreReader, StreamData
+from handlab.analysis.errors import AnalysisError
+from handlab.analysis.store_io import attempts_table, trials_table
+from handlab.sessions.store import StoreReader, StreamData
 
 __all__ = ["export_csv", "TABLE_FLOAT_FORMAT"]
 

@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from analysis.errors import AnalysisError
+from handlab.analysis.errors import AnalysisError
 
 __all__ = ["force_trace_figure", "regulated_force_figure", "metric_boxplot_figure",
            "DPI", "PLOT_RATE_HZ"]

@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from analysis.errors import AnalysisError
+from handlab.analysis.errors import AnalysisError
 
 __all__ = ["AnalysisError", "level_metrics", "force_magnitude", "level_grid"]
 

@@ -25,15 +25,15 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from analysis import figures
-from analysis.render import Block as _Block
-from analysis.render import heading as _h
-from analysis.render import paragraph as _p
-from analysis.render import render_html as _render_html
-from analysis.render import render_md as _render_md
-from analysis.errors import AnalysisError
-from analysis.store_io import attempts_table, force_trace, session_protocol, trials_table
-from sessions.store import StoreReader
+from handlab.analysis import figures
+from handlab.analysis.render import Block as _Block
+from handlab.analysis.render import heading as _h
+from handlab.analysis.render import paragraph as _p
+from handlab.analysis.render import render_html as _render_html
+from handlab.analysis.render import render_md as _render_md
+from handlab.analysis.errors import AnalysisError
+from handlab.analysis.store_io import attempts_table, force_trace, session_protocol, trials_table
+from handlab.sessions.store import StoreReader
 
 __all__ = ["write_report", "STUDY_PROTOCOL_ID"]
 
@@ -260,7 +260,7 @@ def _gg_corrected(row: Any, alpha: float) -> bool:
 
 
 def _anova_table_rows(table: pd.DataFrame) -> list[list[str]]:
-    from analysis.apa import format_df, format_p
+    from handlab.analysis.apa import format_df, format_p
 
     def p(x: float) -> str:
         return "-" if x is None or not math.isfinite(x) else format_p(float(x))
@@ -281,8 +281,8 @@ def _anova_table_rows(table: pd.DataFrame) -> list[list[str]]:
 
 def _run_anova(trials: pd.DataFrame, spec: dict[str, Any], design: _Design,
                subjects: list[str]) -> _AnovaResult:
-    from analysis.apa import anova_sentences, format_f
-    from analysis.stats import StatsError, rm_anova
+    from handlab.analysis.apa import anova_sentences, format_f
+    from handlab.analysis.stats import StatsError, rm_anova
 
     dv = spec["dv"]
     label, unit, dec = _DV_INFO[dv]
@@ -400,11 +400,11 @@ def _summary(results: list[_AnovaResult], design: _Design) -> _Block:
 #: The other studies' reports: protocol ids that share a report -> "module:function". A store
 #: is reported by the entry whose ids include all of its sessions' protocols.
 STUDY_REPORTS: dict[tuple[str, ...], str] = {
-    ("target-acquisition", "balance"): "analysis.report_cursor:write_cursor_report",
-    ("aan-grasp",): "analysis.report_glove:write_glove_report",
-    ("esf-grasp-sets",): "analysis.report_esf:write_esf_report",
-    ("gesture-elm",): "analysis.report_gesture:write_gesture_report",
-    ("motion-patterns-svm",): "analysis.report_patterns:write_patterns_report",
+    ("target-acquisition", "balance"): "handlab.analysis.report_cursor:write_cursor_report",
+    ("aan-grasp",): "handlab.analysis.report_glove:write_glove_report",
+    ("esf-grasp-sets",): "handlab.analysis.report_esf:write_esf_report",
+    ("gesture-elm",): "handlab.analysis.report_gesture:write_gesture_report",
+    ("motion-patterns-svm",): "handlab.analysis.report_patterns:write_patterns_report",
 }
 
 

@@ -16,13 +16,13 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from analysis.apa import format_p
-from analysis.errors import AnalysisError
-from analysis.render import Block, heading, paragraph, render_html, render_md
-from analysis.report import _data_source
-from analysis.stats import StatsError, paired_tests
-from analysis.store_io import study_tables
-from sessions.store import StoreReader
+from handlab.analysis.apa import format_p
+from handlab.analysis.errors import AnalysisError
+from handlab.analysis.render import Block, heading, paragraph, render_html, render_md
+from handlab.analysis.report import _data_source
+from handlab.analysis.stats import StatsError, paired_tests
+from handlab.analysis.store_io import study_tables
+from handlab.sessions.store import StoreReader
 
 __all__ = ["write_cursor_report", "PROTOCOL_IDS", "decoder_table", "balance_table", "header_blocks"]
 

@@ -21,13 +21,13 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from analysis.apa import format_p
-from analysis.errors import AnalysisError
-from analysis.render import Block, heading, paragraph, render_html, render_md
-from analysis.report_cursor import header_blocks
-from analysis.stats import StatsError, paired_tests
-from analysis.store_io import study_tables
-from sessions.store import StoreReader
+from handlab.analysis.apa import format_p
+from handlab.analysis.errors import AnalysisError
+from handlab.analysis.render import Block, heading, paragraph, render_html, render_md
+from handlab.analysis.report_cursor import header_blocks
+from handlab.analysis.stats import StatsError, paired_tests
+from handlab.analysis.store_io import study_tables
+from handlab.sessions.store import StoreReader
 
 __all__ = ["write_esf_report", "PROTOCOL_ID", "CONDITIONS", "success_table", "amputee_subjects",
            "paired_sentence"]
@@ -137,7 +137,7 @@ def _p(p: float) -> str:
 
 
 def _bar_figure(tab: pd.DataFrame, path: Path, title: str) -> Path:
-    from analysis.figures import _figure, _save
+    from handlab.analysis.figures import _figure, _save
 
     conds = [c for c in CONDITIONS if tab[f"{c}_grasps"].sum() > 0]
     n = len(tab)

@@ -20,11 +20,11 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from analysis.errors import AnalysisError
-from analysis.render import Block, heading, paragraph, render_html, render_md
-from analysis.report_cursor import header_blocks
-from analysis.store_io import session_protocol, study_tables
-from sessions.store import StoreReader
+from handlab.analysis.errors import AnalysisError
+from handlab.analysis.render import Block, heading, paragraph, render_html, render_md
+from handlab.analysis.report_cursor import header_blocks
+from handlab.analysis.store_io import session_protocol, study_tables
+from handlab.sessions.store import StoreReader
 
 __all__ = ["write_gesture_report", "PROTOCOL_ID", "accuracy_table", "confusion_matrix",
            "gripper_log", "PAPER_TABLE_I"]

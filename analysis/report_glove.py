@@ -13,11 +13,11 @@ from pathlib import Path
 
 import pandas as pd
 
-from analysis.errors import AnalysisError
-from analysis.render import Block, heading, paragraph, render_html, render_md
-from analysis.report_cursor import header_blocks
-from analysis.store_io import study_tables
-from sessions.store import StoreReader
+from handlab.analysis.errors import AnalysisError
+from handlab.analysis.render import Block, heading, paragraph, render_html, render_md
+from handlab.analysis.report_cursor import header_blocks
+from handlab.analysis.store_io import study_tables
+from handlab.sessions.store import StoreReader
 
 __all__ = ["write_glove_report", "PROTOCOL_ID", "mse_table"]
 

@@ -23,13 +23,13 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from analysis.errors import AnalysisError
-from analysis.export import TABLE_FLOAT_FORMAT
-from analysis.render import Block, heading, paragraph, render_html, render_md
-from analysis.report_cursor import header_blocks
-from analysis.store_io import PATTERN_COLUMNS, session_protocol, study_tables
-from protocols.schema import MotionPatternSvmTrial
-from sessions.store import StoreReader
+from handlab.analysis.errors import AnalysisError
+from handlab.analysis.export import TABLE_FLOAT_FORMAT
+from handlab.analysis.render import Block, heading, paragraph, render_html, render_md
+from handlab.analysis.report_cursor import header_blocks
+from handlab.analysis.store_io import PATTERN_COLUMNS, session_protocol, study_tables
+from handlab.protocols.schema import MotionPatternSvmTrial
+from handlab.sessions.store import StoreReader
 
 __all__ = ["write_patterns_report", "PROTOCOL_ID", "TABLE6_ROWS", "table6", "session_means",
            "table6_session"]
@@ -250,7 +250,7 @@ def write_patterns_report(store_path: str | Path, out_dir: str | Path) -> Path:
         svm = svm.assign(subject=svm["session"] + "/" + svm["subject"])
     figs = out / "figures"
     figs.mkdir(parents=True, exist_ok=True)
-    from models.patterns import PATTERNS
+    from handlab.models.patterns import PATTERNS
 
     subjects = list(dict.fromkeys(svm["subject"]))
     chosen_sessions = {s: table6_session(svm, s, wanted_session) for s in subjects}

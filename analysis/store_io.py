@@ -20,9 +20,9 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from analysis.errors import AnalysisError
-from analysis.force_tracking import force_magnitude, level_metrics
-from sessions.store import StoreReader
+from handlab.analysis.errors import AnalysisError
+from handlab.analysis.force_tracking import force_magnitude, level_metrics
+from handlab.sessions.store import StoreReader
 
 __all__ = ["trials_table", "attempts_table", "study_tables", "force_trace", "session_protocol", "KIND_ROWS",
            "TRIAL_COLUMNS", "ATTEMPT_COLUMNS", "FORCE_LEVEL_COLUMNS", "FORCE_METRIC_COLUMNS",
@@ -156,7 +156,7 @@ def _reach_rows(reader: StoreReader, attempt: dict[str, Any],
     """Rows of a completed ``reach-target`` attempt: one per target attempt, with the metrics
     of :func:`analysis.target_acquisition.attempt_metrics` recomputed from the cursor trace;
     ``duration_s`` is the target attempt's (onset to acquisition or timeout)."""
-    from analysis.target_acquisition import attempt_metrics
+    from handlab.analysis.target_acquisition import attempt_metrics
 
     t, xy = _cursor_trace(reader, attempt["id"])
     rows = []
@@ -179,7 +179,7 @@ def _hold_rows(reader: StoreReader, attempt: dict[str, Any],
                results: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """The row of a completed ``hold-posture`` attempt: the cursor's mean distance from the
     origin over the hold (:func:`analysis.target_acquisition.hold_metrics`)."""
-    from analysis.target_acquisition import hold_metrics
+    from handlab.analysis.target_acquisition import hold_metrics
 
     t, xy = _cursor_trace(reader, attempt["id"])
     rows = []
@@ -327,7 +327,7 @@ def trials_table(reader: StoreReader) -> pd.DataFrame:
                     f"attempt {att['id']} (session {att['session']!r}, kind {att['kind']!r}) has "
                     f"{len(results)} result row(s) but analysis.store_io has no table builder for "
                     f"kind {att['kind']!r}; known kinds: {sorted(KIND_ROWS)}. Register one in "
-                    "analysis.store_io.KIND_ROWS.")
+                    "handlab.analysis.store_io.KIND_ROWS.")
             continue
         base = {k: att[k] for k in TRIAL_COLUMNS}
         for c in att["conditions"]:

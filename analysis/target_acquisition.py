@@ -43,8 +43,8 @@ from typing import Any, Literal
 import numpy as np
 import pandas as pd
 
-from analysis.errors import AnalysisError
-from analysis.stats import paired_tests
+from handlab.analysis.errors import AnalysisError
+from handlab.analysis.stats import paired_tests
 
 __all__ = [
     "ATTEMPT_KEYS",

@@ -422,7 +422,7 @@ PROSTHESIS_GRASP_TYPES = ("grasp", "hook", "pinch")
 
 def _default_grades() -> tuple:
     """Table 1 of paper 001 (imported when first needed: ``models`` loads SciPy)."""
-    from models.esf import GRADES
+    from handlab.models.esf import GRADES
 
     return GRADES
 

@@ -8,8 +8,8 @@ from typing import Any, Protocol as TypingProtocol
 
 import numpy as np
 
-from devices.base import Device
-from devices.clock import Clock
+from handlab.devices.base import Device
+from handlab.devices.clock import Clock
 
 from .plan import PlanEntry
 from .schema import Protocol
@@ -148,7 +148,7 @@ class TrialContext:
 
     def signal_chain(self, role: str) -> Any:
         """A fresh streaming chain of the protocol's ``[signal.<role>]`` steps for that role."""
-        from models.signal import chain_from_steps
+        from handlab.models.signal import chain_from_steps
 
         spec = self.protocol.roles[role]
         steps = [s.model_dump(exclude_none=True) for s in self.protocol.signal[role].steps]

@@ -12,8 +12,8 @@ from typing import Annotated, Literal, Union
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from models.patterns import FIT_MAX_SAMPLES as _FIT_MAX_SAMPLES
-from models.patterns import SEARCH_MAX_SAMPLES as _SEARCH_MAX_SAMPLES
+from handlab.models.patterns import FIT_MAX_SAMPLES as _FIT_MAX_SAMPLES
+from handlab.models.patterns import SEARCH_MAX_SAMPLES as _SEARCH_MAX_SAMPLES
 
 __all__ = [
     "MotionPatternCalibrationTrial",

@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from protocols.kinds import kind_for
+from handlab.protocols.kinds import kind_for
 
 from .runner import run_session
 from .schema import load_session

@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from devices.base import DeviceError, InputDevice
+from handlab.devices.base import DeviceError, InputDevice
 
 __all__ = ["check_session_devices", "stream_stats"]
 
@@ -106,9 +106,9 @@ def check_session_devices(session_path: str | Path, seconds: float = 3.0) -> dic
         ``session``, ``ok`` (all good) and ``devices``: role -> ``{driver, kind, ok, ...}``
         with ``problem`` saying what is wrong when ``ok`` is False.
     """
-    from devices.clock import WallClock
-    from sessions.drivers import DriverFactory
-    from sessions.schema import load_session, role_limits
+    from handlab.devices.clock import WallClock
+    from handlab.sessions.drivers import DriverFactory
+    from handlab.sessions.schema import load_session, role_limits
 
     loaded = load_session(session_path)
     sm = loaded.model

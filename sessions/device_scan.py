@@ -28,8 +28,8 @@ def scan_devices(timeout_s: float = 5.0, *, ble_backend: type | None = None) -> 
         ``armbands``: list of ``{address, name, rssi}``; ``bluetooth``: ``"ok"`` or the reason
         there was no scan; ``serial_ports``: list of ``{port, description, hwid}``.
     """
-    from devices.base import DeviceError
-    from devices.myo_ble import scan
+    from handlab.devices.base import DeviceError
+    from handlab.devices.myo_ble import scan
 
     out: dict[str, Any] = {"armbands": [], "bluetooth": "ok", "serial_ports": []}
     try:

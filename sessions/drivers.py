@@ -14,7 +14,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Any
 
-from devices.base import Device, DeviceError
+from handlab.devices.base import Device, DeviceError
 
 __all__ = ["DriverFactory", "BLE_BACKENDS"]
 
@@ -40,7 +40,7 @@ class DriverFactory:
         return _serial_device(role, spec, binding, limits, self.clock, grades=self.grades)
 
     def _myo_role(self, role: str, spec: Any, binding: Any, limits: Any) -> Device:
-        from devices.myo_ble import MyoArmband
+        from handlab.devices.myo_ble import MyoArmband
 
         key = (binding.address, binding.name)
         arm = self._armbands.get(key)
@@ -61,7 +61,7 @@ class DriverFactory:
         elif spec.kind == "imu":
             view = arm.imu
         else:
-            from devices.safety import VibrationLimits
+            from handlab.devices.safety import VibrationLimits
 
             view = arm.vibration
             view.limits = (limits or VibrationLimits()).with_period(spec.period_s)
@@ -73,8 +73,8 @@ def _serial_device(role: str, spec: Any, binding: Any, limits: Any,
                    clock: Callable[[], float], grades: "tuple | None" = None) -> Device:
     """A serial driver of :mod:`devices.serial` for ``role``, configured from the protocol's
     role (channels, fingers, rates) and the binding (port, link, limits, safe state)."""
-    from devices.safety import VibrationLimits
-    from devices.serial import DRIVERS
+    from handlab.devices.safety import VibrationLimits
+    from handlab.devices.serial import DRIVERS
 
     cls = DRIVERS[binding.driver]
     kw: dict[str, Any] = {"role": role, "clock": clock, "baudrate": binding.baudrate,

@@ -18,7 +18,7 @@ import threading
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 
-from protocols.context import EmergencyStopped
+from handlab.protocols.context import EmergencyStopped
 
 __all__ = ["EmergencyStop"]
 

@@ -6,28 +6,28 @@ import logging
 import time
 from typing import Any
 
-from devices.base import Device, InputDevice
-from devices.safety import (GloveLimits, GripperLimits, HandLimits, ProstheticHandLimits,
+from handlab.devices.base import Device, InputDevice
+from handlab.devices.safety import (GloveLimits, GripperLimits, HandLimits, ProstheticHandLimits,
                             StimulationLimits, VibrationLimits, VibrationMotorLimits)
-from devices.sim.armband import ArmbandWorld, armband_cohort
-from devices.sim.drivers import (SimDisplay, SimEmg, SimGlove, SimHand, SimImu,
+from handlab.devices.sim.armband import ArmbandWorld, armband_cohort
+from handlab.devices.sim.drivers import (SimDisplay, SimEmg, SimGlove, SimHand, SimImu,
                                  SimProstheticHand, SimStimulator, SimVibration,
                                  SimVibrationMotors, WorldHolder)
-from devices.sim.esf import EsfObject, EsfWorld, esf_cohort
-from devices.sim.glove import GloveWorld, glove_cohort
-from devices.sim.hand import GraspObject
-from devices.sim.patterns import PatternWorld, pattern_cohort
-from devices.sim.smart_glove import (SimGripper, SimSmartGlove, SmartGloveWorld,
+from handlab.devices.sim.esf import EsfObject, EsfWorld, esf_cohort
+from handlab.devices.sim.glove import GloveWorld, glove_cohort
+from handlab.devices.sim.hand import GraspObject
+from handlab.devices.sim.patterns import PatternWorld, pattern_cohort
+from handlab.devices.sim.smart_glove import (SimGripper, SimSmartGlove, SmartGloveWorld,
                                      smart_glove_cohort)
-from devices.sim.subject import default_cohort
-from devices.sim.world import SimWorld
-from protocols.context import TrialFailed
-from protocols.schema import (DisplayRole, EmgRole, GloveRole, GripperRole, HandRole, ImuRole,
+from handlab.devices.sim.subject import default_cohort
+from handlab.devices.sim.world import SimWorld
+from handlab.protocols.context import TrialFailed
+from handlab.protocols.schema import (DisplayRole, EmgRole, GloveRole, GripperRole, HandRole, ImuRole,
                               Protocol, ProstheticHandRole, SmartGloveRole, StimulatorRole,
                               VibrationMotorsRole, VibrotactileRole)
-from sessions.drivers import DriverFactory
-from sessions.estop import EmergencyStop
-from sessions.schema import role_limits
+from handlab.sessions.drivers import DriverFactory
+from handlab.sessions.estop import EmergencyStop
+from handlab.sessions.schema import role_limits
 
 __all__ = ["SessionRig"]
 
@@ -53,7 +53,7 @@ class SessionRig:
         self._clock: Any = None
         self.max_lateness_s = safety.max_lateness_s if safety is not None else 0.1
         self._silence_default = safety.input_silence_s if safety is not None else None
-        from protocols.kinds.esf import esf_grade_table
+        from handlab.protocols.kinds.esf import esf_grade_table
 
         #: the protocol's [[esf.grades]] table (None without [esf]), built once for every
         #: device that codes grades and for the simulated subject

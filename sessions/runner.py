@@ -13,11 +13,11 @@ from importlib import metadata
 from pathlib import Path
 from typing import Any
 
-from devices.base import DeviceError
-from devices.clock import Clock, SimulatedClock, WallClock
-from protocols.context import EmergencyStopped, Recorder, TrialContext, TrialFailed
-from protocols.kinds import kind_for
-from protocols.plan import PlanEntry, expand_plan
+from handlab.devices.base import DeviceError
+from handlab.devices.clock import Clock, SimulatedClock, WallClock
+from handlab.protocols.context import EmergencyStopped, Recorder, TrialContext, TrialFailed
+from handlab.protocols.kinds import kind_for
+from handlab.protocols.plan import PlanEntry, expand_plan
 
 from .prompts import AutoPrompter, ConsolePrompter
 from .rig import SessionRig

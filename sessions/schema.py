@@ -11,9 +11,9 @@ from typing import Annotated, Any, Literal, Union
 
 from pydantic import Field, model_validator
 
-from protocols.errors import ProtocolError, did_you_mean
-from protocols.loader import LoadedProtocol, load_protocol, read_toml, validate_model
-from protocols.schema import Frozen
+from handlab.protocols.errors import ProtocolError, did_you_mean
+from handlab.protocols.loader import LoadedProtocol, load_protocol, read_toml, validate_model
+from handlab.protocols.schema import Frozen
 
 __all__ = ["SessionInfo", "SubjectsSpec", "DeviceBinding", "SimulatedBinding", "MyoBinding",
            "SerialBinding", "SafetySpec", "ScheduleSpec", "SessionScript", "LoadedSession",
@@ -66,13 +66,13 @@ SIMULATED_INPUT_KINDS = ("emg", "imu", "smart-glove")
 
 #: Role kinds that have safety limits, and the limit keys a session script may set for them.
 ROLE_LIMITS: dict[str, str] = {
-    "glove": "devices.safety:GloveLimits",
-    "hand": "devices.safety:HandLimits",
-    "vibrotactile": "devices.safety:VibrationLimits",
-    "stimulator": "devices.safety:StimulationLimits",
-    "prosthetic-hand": "devices.safety:ProstheticHandLimits",
-    "gripper": "devices.safety:GripperLimits",
-    "vibration-motors": "devices.safety:VibrationMotorLimits",
+    "glove": "handlab.devices.safety:GloveLimits",
+    "hand": "handlab.devices.safety:HandLimits",
+    "vibrotactile": "handlab.devices.safety:VibrationLimits",
+    "stimulator": "handlab.devices.safety:StimulationLimits",
+    "prosthetic-hand": "handlab.devices.safety:ProstheticHandLimits",
+    "gripper": "handlab.devices.safety:GripperLimits",
+    "vibration-motors": "handlab.devices.safety:VibrationMotorLimits",
 }
 
 

@@ -9,9 +9,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from analysis.store_io import trials_table
-from sessions.cli import main
-from sessions.store import StoreReader
+from handlab.analysis.store_io import trials_table
+from handlab.cli import main
+from handlab.sessions.store import StoreReader
 
 from .conftest import EXAMPLES
 

@@ -11,9 +11,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-import models.assist
-from models.assist import GRASPS, AssistCommand, AssistController, split_assist
-from models.signal import ModelError
+import handlab.models.assist
+from handlab.models.assist import GRASPS, AssistCommand, AssistController, split_assist
+from handlab.models.signal import ModelError
 
 # --------------------------------------------------------------------------- hand-computed
 
@@ -82,7 +82,7 @@ def test_split_assist(grasp, shares):
 @pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
 def test_non_finite_emg_gives_the_zero_command(bad, caplog):
     ctl = AssistController(14.18, 20.0)
-    with caplog.at_level(logging.WARNING, logger="models.assist"):
+    with caplog.at_level(logging.WARNING, logger="handlab.models.assist"):
         cmd = ctl.step(bad)
         ctl.step(bad)  # the same dropout continues: counted, not logged again
     assert (cmd.f_assist_n, cmd.thumb_n, cmd.index_n, cmd.middle_n) == (0.0, 0.0, 0.0, 0.0)
@@ -94,7 +94,7 @@ def test_non_finite_emg_gives_the_zero_command(bad, caplog):
     # recovery: the next finite estimate gives the normal command again
     assert ctl.step(6.0).f_assist_n == pytest.approx(8.18, abs=1e-12)
     caplog.clear()
-    with caplog.at_level(logging.WARNING, logger="models.assist"):
+    with caplog.at_level(logging.WARNING, logger="handlab.models.assist"):
         ctl.step(bad)  # a new dropout is logged again
     assert len(caplog.records) == 1 and ctl.n_invalid == 3
     ctl.reset()
@@ -164,7 +164,7 @@ def test_command_is_immutable():
 
 
 def test_docstring_examples():
-    result = doctest.testmod(models.assist)
+    result = doctest.testmod(handlab.models.assist)
     assert result.attempted >= 5
     assert result.failed == 0
 

@@ -20,7 +20,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from sessions.cli import main
+from handlab.cli import main
 from .short_session import (EXAMPLE_SESSION, LIBRARY_PROTOCOL, replace_once, write_short_session)
 
 STATS_REF = Path(__file__).resolve().parent / "data" / "stats_reference"

@@ -13,15 +13,15 @@ import re
 import numpy as np
 import pytest
 
-from models.control import (
+from handlab.models.control import (
     FINGERS,
     SynergyVelocityController,
     contact_gain,
     dead_zone,
     default_postural_synergies,
 )
-from models.feedback import DutyCycleModulator, error_sign, vibrotactile_nu
-from models.signal import ModelError
+from handlab.models.feedback import DutyCycleModulator, error_sign, vibrotactile_nu
+from handlab.models.signal import ModelError
 
 # --------------------------------------------------------------------------- dead zone
 

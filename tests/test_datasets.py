@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from analysis.datasets import (
+from handlab.analysis.datasets import (
     DECODERS,
     GESTURES,
     N_FILES,
@@ -22,7 +22,7 @@ from analysis.datasets import (
     evaluate_myo_armband,
     read_myo_armband,
 )
-from analysis.errors import AnalysisError
+from handlab.analysis.errors import AnalysisError
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "myo-armband-evaluation"
 

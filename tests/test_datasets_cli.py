@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from sessions.cli import main
+from handlab.cli import main
 
 from .conftest import SHARED_DATA
 

@@ -6,8 +6,8 @@ import json
 
 import pytest
 
-from sessions import device_scan
-from sessions.cli import main
+from handlab.sessions import device_scan
+from handlab.cli import main
 
 from .fakes.fake_myo import FakeAir, FakeMyo
 

@@ -9,18 +9,18 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from devices.base import DeviceError
-from devices.clock import SimulatedClock, WallClock
-from devices.safety import HandLimits, VibrationLimits
-from devices.sim.drivers import SimHand, SimVibration, WorldHolder
-from devices.sim.emg import EmgSynth
-from devices.sim.hand import GraspObject, HandParams, SimHandModel
-from devices.sim.subject import default_cohort
-from devices.sim.world import SimWorld
-from protocols.context import TrialContext, TrialFailed
-from protocols.loader import load_protocol
-from protocols.loop import tick_loop
-from protocols.plan import expand_plan
+from handlab.devices.base import DeviceError
+from handlab.devices.clock import SimulatedClock, WallClock
+from handlab.devices.safety import HandLimits, VibrationLimits
+from handlab.devices.sim.drivers import SimHand, SimVibration, WorldHolder
+from handlab.devices.sim.emg import EmgSynth
+from handlab.devices.sim.hand import GraspObject, HandParams, SimHandModel
+from handlab.devices.sim.subject import default_cohort
+from handlab.devices.sim.world import SimWorld
+from handlab.protocols.context import TrialContext, TrialFailed
+from handlab.protocols.loader import load_protocol
+from handlab.protocols.loop import tick_loop
+from handlab.protocols.plan import expand_plan
 
 from .conftest import LIBRARY
 

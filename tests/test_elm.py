@@ -14,9 +14,9 @@ from sklearn.pipeline import make_pipeline
 from sklearn.preprocessing import StandardScaler
 from sklearn.utils.estimator_checks import parametrize_with_checks
 
-import models.elm
-from models.elm import ELMClassifier
-from models.signal import ModelError
+import handlab.models.elm
+from handlab.models.elm import ELMClassifier
+from handlab.models.signal import ModelError
 
 
 @pytest.fixture
@@ -133,7 +133,7 @@ def test_input_errors(blobs):
 
 
 def test_docstring_examples():
-    result = doctest.testmod(models.elm, extraglobs={"np": np})
+    result = doctest.testmod(handlab.models.elm, extraglobs={"np": np})
     assert result.attempted >= 1
     assert result.failed == 0
 

@@ -13,9 +13,9 @@ from pathlib import Path
 
 import pytest
 
-from sessions.prompts import AutoPrompter
-from sessions.runner import run_session
-from sessions.store import StoreReader
+from handlab.sessions.prompts import AutoPrompter
+from handlab.sessions.runner import run_session
+from handlab.sessions.store import StoreReader
 
 from .short_session import ROOT, write_short_session
 
@@ -62,7 +62,7 @@ def test_interrupt_makes_actuators_safe_and_keeps_the_attempt(tmp_path: Path) ->
 def test_ctrl_c_on_the_command_line_exits_130(tmp_path: Path) -> None:
     session = write_short_session(tmp_path)
     store = tmp_path / "s.sqlite"
-    proc = subprocess.Popen([sys.executable, "-m", "sessions.cli", "run", str(session),
+    proc = subprocess.Popen([sys.executable, "-m", "handlab.cli", "run", str(session),
                              "--store", str(store), "-q"], cwd=tmp_path,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             env={**os.environ, "PYTHONPATH": str(ROOT)})
@@ -139,9 +139,9 @@ def test_stop_inside_a_trial_ends_it_within_one_tick_and_retry_continues(tmp_pat
 def test_console_key_outside_a_loop_stops_at_once(tmp_path: Path) -> None:
     import os as _os
 
-    from protocols.context import EmergencyStopped
-    from sessions.estop import EmergencyStop
-    from sessions.prompts import ConsolePrompter
+    from handlab.protocols.context import EmergencyStopped
+    from handlab.sessions.estop import EmergencyStop
+    from handlab.sessions.prompts import ConsolePrompter
 
     made_safe = []
 
@@ -181,9 +181,9 @@ def test_a_stop_inside_a_drivers_lock_does_not_deadlock_and_latches_commands() -
     """The main thread may hold a driver's lock when the signal lands: the stop must not make
     the actuators safe on that thread (it would wait for itself), and from the stop on no
     command reaches an actuator until the experimenter has decided."""
-    from devices.safety import GloveLimits
-    from devices.sim.drivers import SimGlove, WorldHolder
-    from sessions.estop import EmergencyStop
+    from handlab.devices.safety import GloveLimits
+    from handlab.devices.sim.drivers import SimGlove, WorldHolder
+    from handlab.sessions.estop import EmergencyStop
 
     link = threading.Lock()                   # as a serial transport's queue lock
     glove = SimGlove("glove", WorldHolder(), ["thumb", "index", "middle"], GloveLimits())

@@ -10,12 +10,12 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from devices.base import DeviceError, ElectrotactileStimulator, ProstheticHand, VibrationMotorArray
-from devices.hitdlr import INSTRUCTION_FRAMES, frame_bytes
-from devices.safety import (ProstheticHandLimits, StimulationCommand, StimulationLimits,
+from handlab.devices.base import DeviceError, ElectrotactileStimulator, ProstheticHand, VibrationMotorArray
+from handlab.devices.hitdlr import INSTRUCTION_FRAMES, frame_bytes
+from handlab.devices.safety import (ProstheticHandLimits, StimulationCommand, StimulationLimits,
                             VibrationMotorLimits)
-from models.esf import GRADES, split_force
-from models.signal import ModelError
+from handlab.models.esf import GRADES, split_force
+from handlab.models.signal import ModelError
 
 anything = st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.integers(-10**6, 10**6),
                      st.none(), st.text(max_size=3), st.booleans())
@@ -214,9 +214,9 @@ def test_instruction_frames_of_table_5() -> None:
 def test_the_protocol_grade_table_reaches_every_device_that_codes_grades(tmp_path) -> None:
     """A protocol with other frequencies than Table 1: the simulated stimulator and vibration
     motors, a real serial stimulator and the simulated subject all use its table."""
-    from devices.serial import SerialStimulator
-    from sessions.rig import SessionRig
-    from sessions.schema import SerialBinding, load_session
+    from handlab.devices.serial import SerialStimulator
+    from handlab.sessions.rig import SessionRig
+    from handlab.sessions.schema import SerialBinding, load_session
     from tests.conftest import EXAMPLES, LIBRARY
 
     proto = (LIBRARY / "esf-grasp-sets.toml").read_text()

@@ -8,14 +8,14 @@ import csv
 import numpy as np
 import pytest
 
-from analysis.report import write_report
-from analysis.store_io import trials_table
-from protocols.plan import expand_plan
-from sessions.prompts import AutoPrompter
-from sessions.runner import run_session
-from sessions.schema import load_session
-from sessions.store import StoreReader
-from sessions.cli import main
+from handlab.analysis.report import write_report
+from handlab.analysis.store_io import trials_table
+from handlab.protocols.plan import expand_plan
+from handlab.sessions.prompts import AutoPrompter
+from handlab.sessions.runner import run_session
+from handlab.sessions.schema import load_session
+from handlab.sessions.store import StoreReader
+from handlab.cli import main
 
 from .conftest import EXAMPLES
 

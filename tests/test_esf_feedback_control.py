@@ -11,11 +11,11 @@ from pathlib import Path
 
 import pytest
 
-from analysis.store_io import trials_table
-from devices.sim.drivers import SimStimulator, SimVibrationMotors
-from sessions.prompts import AutoPrompter
-from sessions.runner import run_session
-from sessions.store import StoreReader
+from handlab.analysis.store_io import trials_table
+from handlab.devices.sim.drivers import SimStimulator, SimVibrationMotors
+from handlab.sessions.prompts import AutoPrompter
+from handlab.sessions.runner import run_session
+from handlab.sessions.store import StoreReader
 
 from .conftest import EXAMPLES, LIBRARY
 

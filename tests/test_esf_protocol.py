@@ -7,10 +7,10 @@ from pathlib import Path
 
 import pytest
 
-from protocols.errors import ProtocolError
-from protocols.loader import load_protocol
-from protocols.plan import expand_plan
-from sessions.schema import load_session
+from handlab.protocols.errors import ProtocolError
+from handlab.protocols.loader import load_protocol
+from handlab.protocols.plan import expand_plan
+from handlab.sessions.schema import load_session
 from tests.conftest import EXAMPLES, LIBRARY
 
 ESF = LIBRARY / "esf-grasp-sets.toml"
@@ -115,7 +115,7 @@ def test_esf_roles_must_have_the_right_kind(tmp_path: Path) -> None:
 def test_esf_protocol_without_a_display_is_refused() -> None:
     import tomllib
 
-    from protocols.loader import parse_protocol
+    from handlab.protocols.loader import parse_protocol
 
     text = ESF.read_text()
     data = tomllib.loads(text)

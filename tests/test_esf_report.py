@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import pandas as pd
 
-from analysis.report_esf import paired_sentence, success_table
+from handlab.analysis.report_esf import paired_sentence, success_table
 
 
 def _rows(obj: str, cond: str, outcomes: list[int]) -> list[dict]:

@@ -9,13 +9,13 @@ from pathlib import Path
 
 import pytest
 
-import sessions.rig
-from analysis.report_esf import write_esf_report
-from analysis.store_io import trials_table
-from devices.sim.esf import esf_cohort
-from sessions.prompts import AutoPrompter
-from sessions.runner import run_session
-from sessions.store import StoreReader
+import handlab.sessions.rig
+from handlab.analysis.report_esf import write_esf_report
+from handlab.analysis.store_io import trials_table
+from handlab.devices.sim.esf import esf_cohort
+from handlab.sessions.prompts import AutoPrompter
+from handlab.sessions.runner import run_session
+from handlab.sessions.store import StoreReader
 
 from .conftest import EXAMPLES
 from .short_session import write_short_session
@@ -46,7 +46,7 @@ def shared_store(tmp_path_factory: pytest.TempPathFactory) -> dict:
                         prompter_factory=AutoPrompter)
     mp = pytest.MonkeyPatch()
     try:   # a cohort too weak to cross the flexor threshold: nobody closes the hand
-        mp.setattr(sessions.rig, "esf_cohort", lambda subjects, seed: [
+        mp.setattr(handlab.sessions.rig, "esf_cohort", lambda subjects, seed: [
             dataclasses.replace(p, effort=0.02) for p in esf_cohort(subjects, seed)])
         weak = run_session(_esf_session(root, "esf-b"), store_path=store,
                            prompter_factory=AutoPrompter)

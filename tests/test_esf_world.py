@@ -6,10 +6,10 @@ from __future__ import annotations
 
 import pytest
 
-from devices.sim.esf import (CLOSED_RAD, EsfObject, EsfWorld, band_centres, esf_cohort,
+from handlab.devices.sim.esf import (CLOSED_RAD, EsfObject, EsfWorld, band_centres, esf_cohort,
                              holding_closure, holds, normal_force)
-from models.esf import GRADES, grade_for_force
-from protocols.loader import load_protocol
+from handlab.models.esf import GRADES, grade_for_force
+from handlab.protocols.loader import load_protocol
 from tests.conftest import LIBRARY
 
 # weight g, friction: m g = weight / 1000 * 9.81
@@ -134,7 +134,7 @@ def test_felt_grade_comes_from_what_the_devices_delivered() -> None:
 
 
 def test_felt_grade_follows_the_protocol_grade_table() -> None:
-    from models.esf import StimulationGrade
+    from handlab.models.esf import StimulationGrade
 
     table = tuple(StimulationGrade(g.number, f, g.duty, g.force_low, g.force_high)
                   for g, f in zip(GRADES, (3.0, 6.0, 12.0, 25.0, 50.0, 100.0)))

@@ -21,11 +21,11 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from analysis.errors import AnalysisError
-from analysis.export import export_csv
-from analysis.report import write_report
-from analysis.store_io import attempts_table, force_trace, trials_table
-from sessions.store import Store, StoreReader, TrialRecord
+from handlab.analysis.errors import AnalysisError
+from handlab.analysis.export import export_csv
+from handlab.analysis.report import write_report
+from handlab.analysis.store_io import attempts_table, force_trace, trials_table
+from handlab.sessions.store import Store, StoreReader, TrialRecord
 
 PROTOCOL_PATH = Path(__file__).resolve().parents[1] / "protocols" / "library" / \
     "force-level-tracking.toml"
@@ -519,7 +519,7 @@ def test_report_needs_a_completed_tracking_trial(tmp_path: Path) -> None:
 
 
 def test_stored_result_rows_name_what_a_row_lacks_and_drop_condition_columns() -> None:
-    from analysis.store_io import KIND_ROWS
+    from handlab.analysis.store_io import KIND_ROWS
 
     attempt = {"id": 7, "subject": "S01", "conditions": {"condition": "WESF"}}
     with pytest.raises(AnalysisError, match=r"attempt 7 \(subject 'S01'\): esf-grasp result row "

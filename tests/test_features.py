@@ -13,8 +13,8 @@ from hypothesis.extra.numpy import arrays
 from sklearn.base import clone
 from sklearn.exceptions import NotFittedError
 
-import models.features
-from models.features import (
+import handlab.models.features
+from handlab.models.features import (
     DEFAULT_FEATURES,
     FEATURES,
     EMGFeatures,
@@ -30,7 +30,7 @@ from models.features import (
     window_features,
     zero_crossings,
 )
-from models.signal import ModelError
+from handlab.models.signal import ModelError
 
 # One window of 6 samples, two channels. Channel 0 by hand:
 #   x = 3, -1, -2, 4, 4, -0.5
@@ -273,6 +273,6 @@ def test_transformer_input_errors(emg):
 
 
 def test_docstring_examples():
-    result = doctest.testmod(models.features, extraglobs={"np": np})
+    result = doctest.testmod(handlab.models.features, extraglobs={"np": np})
     assert result.attempted >= 3
     assert result.failed == 0

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sessions.cli import main
+from handlab.cli import main
 
 from .conftest import EXAMPLES
 

@@ -11,8 +11,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from analysis.errors import AnalysisError
-from analysis.force_tracking import force_magnitude, level_grid, level_metrics
+from handlab.analysis.errors import AnalysisError
+from handlab.analysis.force_tracking import force_magnitude, level_grid, level_metrics
 
 START, END, TARGET, TOL = 10.0, 20.0, 0.2, 0.03
 

@@ -8,14 +8,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from devices.base import DeviceError, GripperOutput
-from devices.safety import GripperLimits
-from devices.sim.drivers import WorldHolder
-from devices.sim.smart_glove import (SimGripper, SimSmartGlove, SmartGloveWorld,
+from handlab.devices.base import DeviceError, GripperOutput
+from handlab.devices.safety import GripperLimits
+from handlab.devices.sim.drivers import WorldHolder
+from handlab.devices.sim.smart_glove import (SimGripper, SimSmartGlove, SmartGloveWorld,
                                      smart_glove_cohort)
-from devices.smart_glove import parse_line
-from protocols.errors import ProtocolError
-from protocols.loader import load_protocol
+from handlab.devices.smart_glove import parse_line
+from handlab.protocols.errors import ProtocolError
+from handlab.protocols.loader import load_protocol
 
 from .conftest import LIBRARY
 
@@ -215,8 +215,8 @@ def test_gesture_trials_need_the_gesture_section(tmp_path: Path) -> None:
 
 @pytest.mark.parametrize("safe", ["hold", "open"])
 def test_rig_builds_the_simulated_glove_world(tmp_path: Path, safe: str) -> None:
-    from sessions.rig import SessionRig
-    from sessions.schema import load_session
+    from handlab.sessions.rig import SessionRig
+    from handlab.sessions.schema import load_session
 
     from .conftest import EXAMPLES
 

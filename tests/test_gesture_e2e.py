@@ -10,8 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sessions.cli import main
-from sessions.store import StoreReader
+from handlab.cli import main
+from handlab.sessions.store import StoreReader
 
 from .conftest import EXAMPLES, LIBRARY
 
@@ -185,7 +185,7 @@ def test_handover_releases_on_a_recognised_pinch(tmp_path: Path) -> None:
 
 
 def test_report_keeps_sessions_with_the_same_subject_ids_apart(tmp_path: Path) -> None:
-    from analysis.report_gesture import write_gesture_report
+    from handlab.analysis.report_gesture import write_gesture_report
 
     text = (LIBRARY / "gesture-elm.toml").read_text().replace(
         "repetitions = 10 ", "repetitions = 3 ").replace("repetitions = 50", "repetitions = 2")

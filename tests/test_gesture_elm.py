@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from devices.sim.smart_glove import GESTURES, SmartGloveWorld, smart_glove_cohort
-from devices.smart_glove import parse_line
-from models.gesture import gripper_command, majority_vote
-from protocols.kinds.gesture import make_gesture_model
+from handlab.devices.sim.smart_glove import GESTURES, SmartGloveWorld, smart_glove_cohort
+from handlab.devices.smart_glove import parse_line
+from handlab.models.gesture import gripper_command, majority_vote
+from handlab.protocols.kinds.gesture import make_gesture_model
 
 SEED = 20220801
 

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from devices.base import DeviceError
-from devices.smart_glove import (FLEX_RANGE, FSR_RANGE, GloveSample, LineBuffer, LineError,
+from handlab.devices.base import DeviceError
+from handlab.devices.smart_glove import (FLEX_RANGE, FSR_RANGE, GloveSample, LineBuffer, LineError,
                                  SampleAssembler, checksum, format_line, is_comment, parse_line)
 
 

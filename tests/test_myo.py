@@ -19,15 +19,15 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from devices.base import DeviceError
-from devices.myo import (BATTERY_LEVEL_CHAR, CLASSIFIER_EVENT_CHAR, COMMAND_CHAR, CONTROL_SERVICE,
+from handlab.devices.base import DeviceError
+from handlab.devices.myo import (BATTERY_LEVEL_CHAR, CLASSIFIER_EVENT_CHAR, COMMAND_CHAR, CONTROL_SERVICE,
                          EMG_DATA_CHARS, FIRMWARE_VERSION_CHAR, IMU_DATA_CHAR, MYO_INFO_CHAR,
                          FirmwareVersion, MyoProtocolError, SampleClock, decode_battery,
                          decode_emg, decode_firmware_version, decode_imu, decode_myo_info,
                          deep_sleep_command, set_mode_command, sleep_mode_command,
                          user_action_command, vibrate2_command, vibrate_command)
-from devices.myo_ble import MyoArmband, scan
-from devices.safety import VibrationLimits
+from handlab.devices.myo_ble import MyoArmband, scan
+from handlab.devices.safety import VibrationLimits
 
 from .conftest import ROOT
 from .fakes import FakeAir, FakeMyo
@@ -681,8 +681,8 @@ def test_without_bleak_the_driver_says_what_to_install(monkeypatch: pytest.Monke
 
 def test_devices_import_without_bleak() -> None:
     code = ("import sys; sys.modules['bleak'] = None\n"
-            "import devices, devices.myo, devices.myo_ble\n"
-            "print(devices.myo.set_mode_command().hex())")
+            "import handlab.devices, handlab.devices.myo, handlab.devices.myo_ble\n"
+            "print(handlab.devices.myo.set_mode_command().hex())")
     out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True,
                          timeout=60)
     assert out.returncode == 0, out.stderr
@@ -694,7 +694,7 @@ def test_devices_import_without_bleak() -> None:
 @pytest.mark.hardware
 def test_real_myo_streams_and_vibrates() -> None:
     """Needs a Myo in range (set MYO_ADDRESS to pick one); run with --run-hardware."""
-    from devices.clock import WallClock
+    from handlab.devices.clock import WallClock
     clock = WallClock(record=False)
     address = os.environ.get("MYO_ADDRESS")
     found = asyncio.run(scan(10.0, address=address))

@@ -9,9 +9,9 @@ import math
 import numpy as np
 import pytest
 
-import models.pairing
-from models.pairing import pair_emg_fsr
-from models.signal import ModelError, StreamingRMS, rms_offline
+import handlab.models.pairing
+from handlab.models.pairing import pair_emg_fsr
+from handlab.models.signal import ModelError, StreamingRMS, rms_offline
 
 EMG_HZ = 200.0  # Myo
 FSR_HZ = 2.0  # glove control box
@@ -128,7 +128,7 @@ def test_max_lag_drops_pairs_after_the_emg_stopped(caplog):
     X, _, t = pair_emg_fsr(emg_t, emg, fsr_t, np.ones(20), window=WINDOW)
     assert t.tolist() == (np.arange(1, 20) / 2).tolist()  # stale pairs kept by default
     np.testing.assert_array_equal(X[-1], X[-5])  # all reuse the last window
-    with caplog.at_level(logging.INFO, logger="models.pairing"):
+    with caplog.at_level(logging.INFO, logger="handlab.models.pairing"):
         X, _, t = pair_emg_fsr(emg_t, emg, fsr_t, np.ones(20), window=WINDOW,
                                max_lag_s=2 / EMG_HZ)
     # 5.0 s is kept (5 ms after the last EMG sample at 4.995 s), 5.5 s and later are not.
@@ -197,6 +197,6 @@ def test_input_errors():
 
 
 def test_docstring_examples():
-    result = doctest.testmod(models.pairing, extraglobs={"np": np})
+    result = doctest.testmod(handlab.models.pairing, extraglobs={"np": np})
     assert result.attempted >= 5
     assert result.failed == 0

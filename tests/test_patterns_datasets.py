@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from models.patterns import PatternError, split_recording
+from handlab.models.patterns import PatternError, split_recording
 
 
 def _recording(n: int = 500, on: int = 60, off: int = 399, channel: int = 2) -> np.ndarray:

@@ -8,13 +8,13 @@ import time
 import numpy as np
 import pytest
 
-from analysis.export import export_csv
-from analysis.report import write_report
-from analysis.store_io import PATTERN_COLUMNS, trials_table
-from protocols.plan import expand_plan
-from sessions.runner import run_session
-from sessions.schema import load_session
-from sessions.store import Store, StoreReader
+from handlab.analysis.export import export_csv
+from handlab.analysis.report import write_report
+from handlab.analysis.store_io import PATTERN_COLUMNS, trials_table
+from handlab.protocols.plan import expand_plan
+from handlab.sessions.runner import run_session
+from handlab.sessions.schema import load_session
+from handlab.sessions.store import Store, StoreReader
 
 from .conftest import EXAMPLES, LIBRARY
 
@@ -135,7 +135,7 @@ def test_models_are_saved_with_the_session(run):
 
 def test_the_library_protocol_has_the_papers_schedule():
     proto = load_session(EXAMPLES / "motion-patterns-svm-dry-run.toml").protocol
-    from protocols.loader import load_protocol
+    from handlab.protocols.loader import load_protocol
 
     full = load_protocol(LIBRARY / "motion-patterns-svm.toml").model
     assemblies = [b for b in full.blocks if b.id.startswith("assembly")]
@@ -187,8 +187,8 @@ def test_table6_session_is_the_asked_one_or_the_last():
     import pandas as pd
     from pydantic import ValidationError
 
-    from analysis.report_patterns import table6_session
-    from protocols.schema import MotionPatternSvmTrial
+    from handlab.analysis.report_patterns import table6_session
+    from handlab.protocols.schema import MotionPatternSvmTrial
 
     rows = pd.DataFrame({"subject": ["a"] * 3 + ["b"] * 2, "session_index": [1, 2, 6, 1, 2],
                          "row": "(I)", "pattern": 2, "success_ratio": 1.0})

@@ -8,11 +8,11 @@ from collections import Counter
 import numpy as np
 import pytest
 
-import models.patterns as mp
-import protocols.kinds.patterns as kp
-from analysis.store_io import trials_table
-from sessions.runner import run_session
-from sessions.store import Store, StoreReader
+import handlab.models.patterns as mp
+import handlab.protocols.kinds.patterns as kp
+from handlab.analysis.store_io import trials_table
+from handlab.sessions.runner import run_session
+from handlab.sessions.store import Store, StoreReader
 
 from .conftest import LIBRARY
 

@@ -6,7 +6,7 @@ import itertools
 
 import pytest
 
-from models.patterns import (BASIC_PATTERNS, EXTENDED_PATTERNS, PATTERNS, RELAXATION,
+from handlab.models.patterns import (BASIC_PATTERNS, EXTENDED_PATTERNS, PATTERNS, RELAXATION,
                              USED_PATTERNS, PatternError, _numbering, pattern_number,
                              pattern_state)
 

@@ -5,11 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from devices.sim.patterns import PatternWorld, muscle_activation, pattern_cohort
-from models.patterns import PATTERNS, split_recording
-from protocols.loader import load_protocol
-from sessions.rig import SessionRig
-from sessions.schema import SimulatedBinding
+from handlab.devices.sim.patterns import PatternWorld, muscle_activation, pattern_cohort
+from handlab.models.patterns import PATTERNS, split_recording
+from handlab.protocols.loader import load_protocol
+from handlab.sessions.rig import SessionRig
+from handlab.sessions.schema import SimulatedBinding
 
 from .conftest import LIBRARY
 

@@ -8,10 +8,10 @@ import pytest
 from pydantic import ValidationError
 from sklearn.model_selection import GridSearchCV, LeaveOneGroupOut
 
-from models.patterns import (FIT_MAX_SAMPLES, SEARCH_MAX_SAMPLES, SVM_C_EXPONENTS,
+from handlab.models.patterns import (FIT_MAX_SAMPLES, SEARCH_MAX_SAMPLES, SVM_C_EXPONENTS,
                              SVM_GAMMA_EXPONENTS, PatternError, _cv_scores, _subsample,
                              fit_pattern_svm, make_svm, success_ratios)
-from protocols.schema import MotionPatternCalibrationTrial, MotionPatternSvmTrial
+from handlab.protocols.schema import MotionPatternCalibrationTrial, MotionPatternSvmTrial
 
 
 @pytest.fixture
@@ -215,8 +215,8 @@ def _protocol_with(trials: str) -> str:
      r"proof_group 2 is also a training group \[1, 2\]"),
 ])
 def test_protocol_errors_name_the_key(tmp_path, trials, match):
-    from protocols.errors import ProtocolError
-    from protocols.loader import load_protocol
+    from handlab.protocols.errors import ProtocolError
+    from handlab.protocols.loader import load_protocol
 
     path = tmp_path / "p.toml"
     path.write_text(_protocol_with(trials))
@@ -225,8 +225,8 @@ def test_protocol_errors_name_the_key(tmp_path, trials, match):
 
 
 def test_protocol_needs_a_display(tmp_path):
-    from protocols.errors import ProtocolError
-    from protocols.loader import load_protocol
+    from handlab.protocols.errors import ProtocolError
+    from handlab.protocols.loader import load_protocol
 
     text = _protocol_with('{ kind = "motion-pattern-calibration", group = 1 }')
     text = text.replace('[roles.screen]                 # shows the pattern to perform and the '

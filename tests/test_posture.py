@@ -11,9 +11,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
-import models.posture
-from models.posture import FORMS, PostureCompensator, forearm_angle, forearm_angle_one
-from models.signal import ModelError
+import handlab.models.posture
+from handlab.models.posture import FORMS, PostureCompensator, forearm_angle, forearm_angle_one
+from handlab.models.signal import ModelError
 
 
 def _about(axis: str, angle_rad: float) -> list[float]:
@@ -305,5 +305,5 @@ def test_transform_one_accepts_numpy_and_int_angles():
 
 
 def test_docstring_examples_run():
-    result = doctest.testmod(models.posture, optionflags=doctest.NORMALIZE_WHITESPACE)
+    result = doctest.testmod(handlab.models.posture, optionflags=doctest.NORMALIZE_WHITESPACE)
     assert result.attempted >= 2 and result.failed == 0

@@ -7,10 +7,10 @@ from pathlib import Path
 
 import pytest
 
-from protocols.errors import ProtocolError, format_key_path
-from protocols.loader import load_protocol
-from protocols.plan import balanced_latin_square, cell_order, expand_plan
-from protocols.schema import Block
+from handlab.protocols.errors import ProtocolError, format_key_path
+from handlab.protocols.loader import load_protocol
+from handlab.protocols.plan import balanced_latin_square, cell_order, expand_plan
+from handlab.protocols.schema import Block
 
 from .conftest import LIBRARY
 
@@ -161,8 +161,8 @@ def test_repetitions_and_rest(tmp_path: Path) -> None:
 
 
 def test_every_trial_kind_of_the_schema_has_code() -> None:
-    from protocols.kinds import KINDS
-    from protocols.schema import TRIAL_KINDS
+    from handlab.protocols.kinds import KINDS
+    from handlab.protocols.schema import TRIAL_KINDS
 
     assert set(KINDS) == set(TRIAL_KINDS)
 

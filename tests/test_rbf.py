@@ -11,9 +11,9 @@ from sklearn.base import clone
 from sklearn.exceptions import ConvergenceWarning, NotFittedError
 from sklearn.utils.estimator_checks import parametrize_with_checks
 
-import models.rbf
-from models.rbf import RBFNetworkRegressor, _initial_widths, _loss_and_grad, make_bp_network
-from models.signal import ModelError
+import handlab.models.rbf
+from handlab.models.rbf import RBFNetworkRegressor, _initial_widths, _loss_and_grad, make_bp_network
+from handlab.models.signal import ModelError
 
 SEED = 20240613
 
@@ -302,7 +302,7 @@ def test_bp_network_keywords(smooth_data):
 
 
 def test_docstring_examples():
-    result = doctest.testmod(models.rbf, extraglobs={"np": np})
+    result = doctest.testmod(handlab.models.rbf, extraglobs={"np": np})
     assert result.attempted >= 3
     assert result.failed == 0
 

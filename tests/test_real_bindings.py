@@ -13,14 +13,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from devices.safety import GloveLimits
-from protocols.errors import ProtocolError
-from sessions import drivers
-from sessions.prompts import AutoPrompter
-from sessions.rig import SessionRig
-from sessions.runner import run_session
-from sessions.schema import load_session
-from sessions.store import StoreReader
+from handlab.devices.safety import GloveLimits
+from handlab.protocols.errors import ProtocolError
+from handlab.sessions import drivers
+from handlab.sessions.prompts import AutoPrompter
+from handlab.sessions.rig import SessionRig
+from handlab.sessions.runner import run_session
+from handlab.sessions.schema import load_session
+from handlab.sessions.store import StoreReader
 
 from .fakes.fake_myo import FakeAir, FakeMyo
 from .short_session import ROOT, library_session
@@ -232,7 +232,7 @@ def test_armband_dropping_mid_trial_fails_the_trial_safely_and_the_session_conti
 
 def test_devices_check_measures_a_streaming_armband(tmp_path: Path,
                                                     monkeypatch: pytest.MonkeyPatch) -> None:
-    from sessions.device_check import check_session_devices
+    from handlab.sessions.device_check import check_session_devices
 
     path = _session(tmp_path, f"""\
         emg = {{ driver = "myo", address = "{ADDRESS}" }}
@@ -254,7 +254,7 @@ def test_devices_check_measures_a_streaming_armband(tmp_path: Path,
 
 def test_devices_check_without_bluetooth_names_the_role_and_reason(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    from sessions.device_check import check_session_devices
+    from handlab.sessions.device_check import check_session_devices
 
     path = _session(tmp_path, """\
         emg = { driver = "myo", scan_timeout_s = 0.3 }
@@ -272,7 +272,7 @@ def test_devices_check_without_bluetooth_names_the_role_and_reason(
 
 
 def test_stream_stats_counts_gaps_and_missing_samples() -> None:
-    from sessions.device_check import stream_stats
+    from handlab.sessions.device_check import stream_stats
 
     t = np.concatenate([np.arange(0, 100) / 100, (np.arange(105, 200)) / 100])
     res = stream_stats(t, 100.0, 2.0)
@@ -310,7 +310,7 @@ def _aan_session(tmp: Path, glove: str) -> Path:
 
 
 def test_a_soft_glove_on_a_serial_port_is_capped_by_the_session_script(tmp_path: Path) -> None:
-    from devices.serial.emulators import SoftGloveEmulator
+    from handlab.devices.serial.emulators import SoftGloveEmulator
 
     emu = SoftGloveEmulator().start_pty()
     try:
@@ -321,7 +321,7 @@ def test_a_soft_glove_on_a_serial_port_is_capped_by_the_session_script(tmp_path:
         glove = rig.devices["glove"]
         assert type(glove).__name__ == "SerialSoftGlove" and glove.role == "glove"
         assert rig.watched["glove"][1] == pytest.approx(2.5)      # 5 periods of the 2 Hz FSRs
-        from devices.clock import WallClock
+        from handlab.devices.clock import WallClock
         rig.clock = WallClock()
         rig.open()
         try:
@@ -347,8 +347,8 @@ def test_a_soft_glove_on_a_serial_port_is_capped_by_the_session_script(tmp_path:
 
 
 def test_devices_check_on_serial_ports_and_an_unplugged_one(tmp_path: Path) -> None:
-    from devices.serial.emulators import SoftGloveEmulator
-    from sessions.device_check import check_session_devices
+    from handlab.devices.serial.emulators import SoftGloveEmulator
+    from handlab.sessions.device_check import check_session_devices
 
     emu = SoftGloveEmulator().start_pty()
     try:
@@ -370,8 +370,8 @@ def test_a_real_armband_with_a_simulated_glove_for_a_real_subject(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     """How a lab develops: the armband is real, the glove simulated; the simulated glove runs
     in a world of its own (no simulated person is read), its limits still apply."""
-    from devices.clock import WallClock
-    from devices.sim.glove import GloveWorld
+    from handlab.devices.clock import WallClock
+    from handlab.devices.sim.glove import GloveWorld
 
     path = library_session(tmp_path / "mixed.toml", "aan-grasp", f"""\
         emg = {{ driver = "myo", address = "{ADDRESS}" }}
@@ -405,7 +405,7 @@ def test_a_real_armband_with_a_simulated_glove_for_a_real_subject(
 def test_devices_check_command_line_without_bluetooth(tmp_path: Path,
                                                      monkeypatch: pytest.MonkeyPatch,
                                                      capsys: pytest.CaptureFixture) -> None:
-    from sessions.cli import main
+    from handlab.cli import main
 
     path = _session(tmp_path, """\
         emg = { driver = "myo", scan_timeout_s = 0.3 }
@@ -423,10 +423,10 @@ def test_devices_check_command_line_without_bluetooth(tmp_path: Path,
 
 
 def test_a_busy_serial_port_is_named_with_the_reason(tmp_path: Path) -> None:
-    from devices.base import DeviceError
-    from devices.serial import SerialSoftGlove
-    from devices.serial.emulators import SoftGloveEmulator
-    from sessions.device_check import check_session_devices
+    from handlab.devices.base import DeviceError
+    from handlab.devices.serial import SerialSoftGlove
+    from handlab.devices.serial.emulators import SoftGloveEmulator
+    from handlab.sessions.device_check import check_session_devices
 
     emu = SoftGloveEmulator().start_pty()
     first = SerialSoftGlove(emu.port, boot_timeout_s=2.0)
@@ -445,8 +445,8 @@ def test_a_busy_serial_port_is_named_with_the_reason(tmp_path: Path) -> None:
 
 def test_run_with_an_unplugged_device_is_one_message_and_closes_what_it_opened(
         tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
-    from devices.serial.emulators import VibroMotorEmulator
-    from sessions.cli import main
+    from handlab.devices.serial.emulators import VibroMotorEmulator
+    from handlab.cli import main
 
     emu = VibroMotorEmulator().start_pty()
     try:
@@ -465,7 +465,7 @@ def test_run_with_an_unplugged_device_is_one_message_and_closes_what_it_opened(
         with StoreReader(store) as r:
             assert r.sessions()[0]["status"] == "interrupted" and r.attempts() == []
         # the vibration motor opened first and was closed again: its port is free
-        from devices.serial import SerialVibrationMotor
+        from handlab.devices.serial import SerialVibrationMotor
         again = SerialVibrationMotor(emu.port, boot_timeout_s=2.0)
         again.open()
         again.close()
@@ -475,8 +475,8 @@ def test_run_with_an_unplugged_device_is_one_message_and_closes_what_it_opened(
 
 def test_devices_check_command_line_on_a_serial_port(tmp_path: Path,
                                                     capsys: pytest.CaptureFixture) -> None:
-    from devices.serial.emulators import SoftGloveEmulator
-    from sessions.cli import main
+    from handlab.devices.serial.emulators import SoftGloveEmulator
+    from handlab.cli import main
 
     emu = SoftGloveEmulator().start_pty()
     try:
@@ -493,8 +493,8 @@ def test_devices_check_command_line_on_a_serial_port(tmp_path: Path,
 
 
 def test_limits_and_watchdog_keys_that_do_not_apply_are_refused(tmp_path: Path) -> None:
-    from devices.safety import StimulationLimits
-    from sessions.schema import role_limits
+    from handlab.devices.safety import StimulationLimits
+    from handlab.sessions.schema import role_limits
 
     path = _session(tmp_path, f"""\
         emg = {{ driver = "myo", address = "{ADDRESS}" }}
@@ -516,8 +516,8 @@ def test_limits_and_watchdog_keys_that_do_not_apply_are_refused(tmp_path: Path) 
 def test_the_driver_names_of_session_scripts_are_the_registered_drivers() -> None:
     import typing
 
-    from devices.serial import DRIVERS
-    from sessions.schema import DRIVER_ROLES, SerialBinding
+    from handlab.devices.serial import DRIVERS
+    from handlab.sessions.schema import DRIVER_ROLES, SerialBinding
 
     serial_names = set(typing.get_args(SerialBinding.model_fields["driver"].annotation))
     assert serial_names == set(DRIVERS)
@@ -526,7 +526,7 @@ def test_the_driver_names_of_session_scripts_are_the_registered_drivers() -> Non
 
 def test_validate_says_what_the_session_script_changed_in_the_schedule(
         capsys: pytest.CaptureFixture) -> None:
-    from sessions.cli import main
+    from handlab.cli import main
 
     assert main(["validate", str(ROOT / "sessions" / "examples" / "esf-grasp-dry-run.toml")]) == 0
     out = capsys.readouterr().out

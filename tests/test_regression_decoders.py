@@ -11,15 +11,15 @@ from sklearn.base import clone
 from sklearn.exceptions import NotFittedError
 from sklearn.utils.estimator_checks import check_estimator, parametrize_with_checks
 
-import models.regression
-from models.regression import (
+import handlab.models.regression
+from handlab.models.regression import (
     NMFLRDecoder,
     SupervisedNMFDecoder,
     activations_from_control,
     mixing_matrix,
     movement_labels,
 )
-from models.signal import ModelError
+from handlab.models.signal import ModelError
 
 DECODERS = (SupervisedNMFDecoder, NMFLRDecoder)
 
@@ -325,7 +325,7 @@ def test_clone_and_params(cls):
 
 
 def test_docstring_examples_run():
-    result = doctest.testmod(models.regression, optionflags=doctest.NORMALIZE_WHITESPACE)
+    result = doctest.testmod(handlab.models.regression, optionflags=doctest.NORMALIZE_WHITESPACE)
     assert result.attempted >= 2 and result.failed == 0
 
 

@@ -22,9 +22,9 @@ from pathlib import Path
 
 import pytest
 
-from analysis.export import export_csv
-from sessions.cli import main
-from sessions.store import StoreError, StoreReader
+from handlab.analysis.export import export_csv
+from handlab.cli import main
+from handlab.sessions.store import StoreError, StoreReader
 from .short_session import (ROOT, write_short_session)
 
 N_PLAN = 14                        # 2 subjects x (calibration + 3 x (track, rest))
@@ -43,7 +43,7 @@ def start_run(session: Path, store: Path, *extra: str) -> subprocess.Popen:
     log = open(store.with_suffix(".log"), "wb")
     try:
         return subprocess.Popen(
-            [sys.executable, "-m", "sessions.cli", "run", str(session), "--store", str(store),
+            [sys.executable, "-m", "handlab.cli", "run", str(session), "--store", str(store),
              "-q", *extra], cwd=store.parent, stdout=log, stderr=subprocess.STDOUT,
             env={**os.environ, "PYTHONPATH": str(ROOT)})
     finally:
@@ -165,7 +165,7 @@ def test_kill_during_a_trial_then_resume(tmp_path):
     export_csv(store, folder / "export-before")
 
     res = subprocess.run(
-        [sys.executable, "-m", "sessions.cli", "run", str(session), "--store", str(store),
+        [sys.executable, "-m", "handlab.cli", "run", str(session), "--store", str(store),
          "--resume"], cwd=folder, capture_output=True, text=True, timeout=TIMEOUT_S,
         env={**os.environ, "PYTHONPATH": str(ROOT)})
     assert res.returncode == 0, res.stderr

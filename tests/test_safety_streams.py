@@ -10,8 +10,8 @@ from pathlib import Path
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from sessions.rig import SessionRig
-from sessions.schema import load_session
+from handlab.sessions.rig import SessionRig
+from handlab.sessions.schema import load_session
 
 from .short_session import library_session
 
@@ -93,7 +93,7 @@ def _esf_rig(tmp: Path, extra_limits: str = "") -> SessionRig:
        st.lists(st.lists(ANY_FLOAT, min_size=3, max_size=3), min_size=1, max_size=20))
 def test_stimulator_and_prosthetic_hand_streams_stay_inside_the_session_caps(
         tmp_path_factory, stim_stream, hand_stream):
-    from devices.base import DeviceError
+    from handlab.devices.base import DeviceError
 
     rig = _esf_rig(tmp_path_factory.mktemp("e"))
     stim, hand = rig.devices["stimulator"], rig.devices["hand"]
@@ -115,7 +115,7 @@ def test_stimulator_and_prosthetic_hand_streams_stay_inside_the_session_caps(
 
 
 def test_command_rate_limits_from_the_session_script(tmp_path) -> None:
-    from devices.clock import SimulatedClock
+    from handlab.devices.clock import SimulatedClock
 
     rig = _rig(tmp_path, "aan-grasp.toml", """\
         emg = { driver = "simulated" }

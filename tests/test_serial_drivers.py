@@ -10,13 +10,13 @@ from collections.abc import Callable
 import numpy as np
 import pytest
 
-from devices.base import DeviceError
-from devices.hitdlr import INSTRUCTION_FRAMES
-from devices.safety import (GloveLimits, HandLimits, ProstheticHandLimits, StimulationLimits,
+from handlab.devices.base import DeviceError
+from handlab.devices.hitdlr import INSTRUCTION_FRAMES
+from handlab.devices.safety import (GloveLimits, HandLimits, ProstheticHandLimits, StimulationLimits,
                             VibrationLimits)
-from devices.serial import (DRIVERS, SerialHand, SerialProstheticHand, SerialSmartGlove,
+from handlab.devices.serial import (DRIVERS, SerialHand, SerialProstheticHand, SerialSmartGlove,
                             SerialSoftGlove, SerialStimulator, SerialVibrationMotor)
-from devices.serial.emulators import (HandEmulator, LineDeviceEmulator, SmartGloveEmulator,
+from handlab.devices.serial.emulators import (HandEmulator, LineDeviceEmulator, SmartGloveEmulator,
                                       SoftGloveEmulator, StimulatorEmulator, VibroMotorEmulator)
 
 FAST = {"boot_timeout_s": 2.0, "reconnect_delay_s": 0.05}
@@ -381,7 +381,7 @@ def test_check_of_a_missing_port_names_it() -> None:
     (SerialStimulator, "ElectrotactileStimulator", ["request", "stimulate", "set_grades"]),
 ])
 def test_drivers_keep_the_role_s_public_commands(cls: type, base: str, public: list[str]) -> None:
-    import devices.base as roles
+    import handlab.devices.base as roles
     for name in public:                  # the limit-applying method of the role, untouched
         assert getattr(cls, name) is getattr(getattr(roles, base), name), name
 

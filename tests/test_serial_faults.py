@@ -10,9 +10,9 @@ from collections.abc import Callable
 
 import pytest
 
-from devices.base import DeviceError
-from devices.serial import SerialHand, SerialSoftGlove, SerialVibrationMotor
-from devices.serial.emulators import (HandEmulator, SoftGloveEmulator,
+from handlab.devices.base import DeviceError
+from handlab.devices.serial import SerialHand, SerialSoftGlove, SerialVibrationMotor
+from handlab.devices.serial.emulators import (HandEmulator, SoftGloveEmulator,
                                       VibroMotorEmulator)
 
 from .test_serial_drivers import commands, wait_for

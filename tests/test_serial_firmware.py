@@ -15,10 +15,10 @@ from pathlib import Path
 import pytest
 import serial
 
-from devices.serial import DRIVERS
-from devices.serial.emulators import EMULATORS
-from devices.serial.lineproto import LineAssembler, format_line, parse_line
-from devices.smart_glove import parse_line as parse_glove_line
+from handlab.devices.serial import DRIVERS
+from handlab.devices.serial.emulators import EMULATORS
+from handlab.devices.serial.lineproto import LineAssembler, format_line, parse_line
+from handlab.devices.smart_glove import parse_line as parse_glove_line
 
 from .conftest import ROOT
 

@@ -14,7 +14,7 @@ import time
 
 import pytest
 
-from devices.serial import DRIVERS
+from handlab.devices.serial import DRIVERS
 
 
 def _port(name: str) -> str:

@@ -9,8 +9,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from devices.base import DeviceError
-from devices.serial.lineproto import (MAX_LINE_BYTES, LineAssembler, LineProtocolError, checksum,
+from handlab.devices.base import DeviceError
+from handlab.devices.serial.lineproto import (MAX_LINE_BYTES, LineAssembler, LineProtocolError, checksum,
                                       format_field, format_line, parse_line)
 
 from .conftest import ROOT

@@ -16,16 +16,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from analysis.export import export_csv
-from devices.sim.subject import default_cohort
-from models.synergy import SynergyDecoder
-from protocols.errors import ProtocolError
-from protocols.kinds.force import DECODER_MODEL
-from protocols.loader import load_protocol
-from protocols.plan import expand_plan
-from sessions.runner import RunError, RunSummary, run_session, software_versions
-from sessions.schema import SUBJECT_ID_PATTERN, load_session
-from sessions.store import Store, StoreError, StoreReader
+from handlab.analysis.export import export_csv
+from handlab.devices.sim.subject import default_cohort
+from handlab.models.synergy import SynergyDecoder
+from handlab.protocols.errors import ProtocolError
+from handlab.protocols.kinds.force import DECODER_MODEL
+from handlab.protocols.loader import load_protocol
+from handlab.protocols.plan import expand_plan
+from handlab.sessions.runner import RunError, RunSummary, run_session, software_versions
+from handlab.sessions.schema import SUBJECT_ID_PATTERN, load_session
+from handlab.sessions.store import Store, StoreError, StoreReader
 from .short_session import (EXAMPLE_SESSION, LIBRARY_PROTOCOL, replace_once, write_short_session)
 
 SESSION_ID = "short-run"

@@ -10,8 +10,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy import signal as sps
 
-from models import signal as ms
-from models.signal import (
+from handlab.models import signal as ms
+from handlab.models.signal import (
     ModelError,
     SignalChain,
     StreamingMAV,

@@ -14,8 +14,8 @@ import pingouin as pg
 import pytest
 from scipy import stats
 
-from analysis.apa import anova_sentences, format_f, format_p
-from analysis.stats import RM_ANOVA_COLUMNS, MissingCellsError, StatsError, paired_tests, rm_anova
+from handlab.analysis.apa import anova_sentences, format_f, format_p
+from handlab.analysis.stats import RM_ANOVA_COLUMNS, MissingCellsError, StatsError, paired_tests, rm_anova
 
 REF = Path(__file__).parent / "data" / "stats_reference"
 # case -> (dv, subject, within)

@@ -12,9 +12,9 @@ from sklearn.base import clone
 from sklearn.exceptions import ConvergenceWarning, NotFittedError
 from sklearn.utils.estimator_checks import parametrize_with_checks
 
-import models.synergy
-from models.signal import ModelError
-from models.synergy import SynergyDecoder
+import handlab.models.synergy
+from handlab.models.signal import ModelError
+from handlab.models.synergy import SynergyDecoder
 
 # Rows: channel 0 = flexor (FDS), channel 1 = extensor (EDC). Column 0 is the flexor synergy
 # (0.9 on the flexor channel), column 1 the extensor synergy.
@@ -167,7 +167,7 @@ def test_three_channels_three_synergies_extra_drive_is_ignored():
 def test_noisy_emg_through_the_paper_chain_gives_the_right_sign():
     # Simulated calibration: two 4 s open/close cycles, crosstalk, noise and 50 Hz hum,
     # through notch + high-pass + 200 ms RMS, then the decoder.
-    from models.signal import chain_from_steps
+    from handlab.models.signal import chain_from_steps
 
     rng = np.random.default_rng(7)
     fs = 1000.0
@@ -246,7 +246,7 @@ def test_unfitted_and_wrong_shape_errors(calibration):
 
 
 def test_docstring_example_runs():
-    result = doctest.testmod(models.synergy, optionflags=doctest.ELLIPSIS)
+    result = doctest.testmod(handlab.models.synergy, optionflags=doctest.ELLIPSIS)
     assert result.attempted >= 5
     assert result.failed == 0
 

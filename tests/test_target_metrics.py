@@ -10,10 +10,10 @@ import pandas as pd
 import pytest
 from scipy import stats
 
-import analysis.target_acquisition
-from analysis.errors import AnalysisError
-from analysis.stats import StatsError
-from analysis.target_acquisition import (
+import handlab.analysis.target_acquisition
+from handlab.analysis.errors import AnalysisError
+from handlab.analysis.stats import StatsError
+from handlab.analysis.target_acquisition import (
     ATTEMPT_KEYS,
     COMPARISON_COLUMNS,
     SUMMARY_COLUMNS,
@@ -434,5 +434,5 @@ def test_compare_errors(summary, kwargs, match):
 
 
 def test_docstring_examples_run():
-    result = doctest.testmod(analysis.target_acquisition, optionflags=doctest.NORMALIZE_WHITESPACE)
+    result = doctest.testmod(handlab.analysis.target_acquisition, optionflags=doctest.NORMALIZE_WHITESPACE)
     assert result.attempted >= 1 and result.failed == 0

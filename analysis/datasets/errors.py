@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from analysis.errors import AnalysisError
+from handlab.analysis.errors import AnalysisError
 
 __all__ = ["DatasetError"]
 

@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from models.signal import _did_you_mean
+from handlab.models.signal import _did_you_mean
 
 from .errors import DatasetError
 

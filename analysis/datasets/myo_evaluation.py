@@ -58,9 +58,9 @@ from sklearn.pipeline import Pipeline
 from sklearn.preprocessing import StandardScaler
 from sklearn.svm import SVC
 
-from models.elm import ELMClassifier
-from models.features import EMGFeatures
-from models.signal import ModelError, _did_you_mean
+from handlab.models.elm import ELMClassifier
+from handlab.models.features import EMGFeatures
+from handlab.models.signal import ModelError, _did_you_mean
 
 from .errors import DatasetError
 from .myo_armband import GESTURES, N_CHANNELS, RATE_HZ, MyoRecording, read_myo_armband

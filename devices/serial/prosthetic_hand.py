@@ -169,7 +169,7 @@ class SerialProstheticHand(SerialDevice, ProstheticHand):
         if self.commands_blocked:
             self.blocked_commands += 1
             return False
-        from models.esf import GRASP_SPLITS
+        from handlab.models.esf import GRASP_SPLITS
 
         self.preshape(name)
         cap = self.limits.max_torque_nm

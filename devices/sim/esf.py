@@ -56,7 +56,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from models.esf import GRADES, GRASP_SPLITS, StimulationGrade
+from handlab.models.esf import GRADES, GRASP_SPLITS, StimulationGrade
 
 __all__ = ["EsfObject", "EsfProfile", "EsfWorld", "esf_cohort", "holds", "normal_force",
            "holding_closure", "band_centres", "grade_of_frequency", "CONTACTS", "G_M_S2",

@@ -8,8 +8,8 @@ from typing import Any
 
 import numpy as np
 
-from models.posture import PostureCompensator, forearm_angle_one
-from models.regression import NMFLRDecoder, SupervisedNMFDecoder
+from handlab.models.posture import PostureCompensator, forearm_angle_one
+from handlab.models.regression import NMFLRDecoder, SupervisedNMFDecoder
 
 from ..context import TrialContext, TrialFailed
 from ..loop import tick_loop

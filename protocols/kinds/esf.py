@@ -36,7 +36,7 @@ from __future__ import annotations
 
 import math
 
-from models.esf import grade_for_force, grade_table, split_force
+from handlab.models.esf import grade_for_force, grade_table, split_force
 
 from ..context import TrialContext
 from ..loop import tick_loop

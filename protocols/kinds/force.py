@@ -9,9 +9,9 @@ from typing import Any
 
 import numpy as np
 
-from models.control import SynergyVelocityController
-from models.feedback import DutyCycleModulator, VibrotactileLaw
-from models.synergy import SynergyDecoder
+from handlab.models.control import SynergyVelocityController
+from handlab.models.feedback import DutyCycleModulator, VibrotactileLaw
+from handlab.models.synergy import SynergyDecoder
 
 from ..context import TrialContext, TrialFailed
 from ..loop import tick_loop

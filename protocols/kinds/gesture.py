@@ -29,8 +29,8 @@ from typing import Any
 
 import numpy as np
 
-from models.elm import ELMClassifier
-from models.gesture import gripper_command, majority_vote
+from handlab.models.elm import ELMClassifier
+from handlab.models.gesture import gripper_command, majority_vote
 
 from ..context import TrialContext, TrialFailed
 from ..loop import tick_loop

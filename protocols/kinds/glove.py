@@ -5,9 +5,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from models.assist import AssistController
-from models.pairing import pair_emg_fsr
-from models.rbf import RBFNetworkRegressor, make_bp_network
+from handlab.models.assist import AssistController
+from handlab.models.pairing import pair_emg_fsr
+from handlab.models.rbf import RBFNetworkRegressor, make_bp_network
 
 from ..context import TrialContext, TrialFailed
 from ..loop import tick_loop

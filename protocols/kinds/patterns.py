@@ -19,7 +19,7 @@ import numpy as np
 # models.patterns loads scikit-learn only when it fits (so that protocols.schema can read its
 # defaults cheaply); loading it with this trial kind keeps the import out of the first fit.
 import sklearn.svm  # noqa: F401
-from models.patterns import (DOFS, RELAXATION, fit_pattern_svm, pattern_state, split_recording,
+from handlab.models.patterns import (DOFS, RELAXATION, fit_pattern_svm, pattern_state, split_recording,
                              success_ratios)
 
 from ..context import TrialContext, TrialFailed

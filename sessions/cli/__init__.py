@@ -85,9 +85,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _cmd_validate(args: argparse.Namespace) -> int:
-    from protocols.loader import parse_protocol, read_toml
-    from protocols.plan import expand_plan
-    from sessions.schema import load_session
+    from handlab.protocols.loader import parse_protocol, read_toml
+    from handlab.protocols.plan import expand_plan
+    from handlab.sessions.schema import load_session
 
     data, text = read_toml(args.file)
     if "session" in data:
@@ -111,7 +111,7 @@ def _cmd_validate(args: argparse.Namespace) -> int:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    from sessions.runner import run_session
+    from handlab.sessions.runner import run_session
 
     say = None if args.quiet else (lambda m: print(m, flush=True))
     summary = run_session(args.session, store_path=args.store, seed=args.seed,
@@ -120,7 +120,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
           f"completed, {summary.failed} failed attempts, {summary.skipped} skipped; "
           f"{summary.simulated_s:.0f} s of session time; store: {summary.store}")
     if args.report is not None:
-        from analysis.report import write_report
+        from handlab.analysis.report import write_report
 
         path = write_report(summary.store, args.report)
         print(f"report: {path}")
@@ -128,14 +128,14 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 
 def _cmd_report(args: argparse.Namespace) -> int:
-    from analysis.report import write_report
+    from handlab.analysis.report import write_report
 
     print(f"report: {write_report(args.store, args.out)}")
     return 0
 
 
 def _cmd_export(args: argparse.Namespace) -> int:
-    from analysis.export import export_csv
+    from handlab.analysis.export import export_csv
 
     files = export_csv(args.store, args.out, sep="\t" if args.format == "tsv" else ",",
                        overwrite=args.overwrite)
@@ -146,7 +146,7 @@ def _cmd_export(args: argparse.Namespace) -> int:
 def _cmd_stats(args: argparse.Namespace) -> int:
     import pandas as pd
 
-    from analysis.stats import StatsError, rm_anova
+    from handlab.analysis.stats import StatsError, rm_anova
 
     path: Path = args.file
     try:
@@ -188,7 +188,7 @@ def _cmd_stats(args: argparse.Namespace) -> int:
 
 
 def _cmd_datasets(args: argparse.Namespace) -> int:
-    from analysis.datasets import evaluate_myo_armband
+    from handlab.analysis.datasets import evaluate_myo_armband
 
     res = evaluate_myo_armband(args.path, args.decoder, subjects=args.subjects)
     if args.json:
@@ -207,7 +207,7 @@ def _cmd_datasets(args: argparse.Namespace) -> int:
 def _cmd_devices(args: argparse.Namespace) -> int:
     if args.devices_command == "check":
         return _cmd_devices_check(args)
-    from sessions.device_scan import scan_devices
+    from handlab.sessions.device_scan import scan_devices
 
     res = scan_devices(args.timeout)
     if args.json:
@@ -228,7 +228,7 @@ def _cmd_devices(args: argparse.Namespace) -> int:
 
 
 def _cmd_devices_check(args: argparse.Namespace) -> int:
-    from sessions.device_check import check_session_devices
+    from handlab.sessions.device_check import check_session_devices
 
     if not (math.isfinite(args.seconds) and args.seconds > 0):
         print(f"handlab: error: --seconds: expected a positive number of seconds; got "
@@ -261,7 +261,7 @@ def _cmd_devices_check(args: argparse.Namespace) -> int:
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
-    from sessions.bench import bench_session
+    from handlab.sessions.bench import bench_session
 
     res = bench_session(args.session)
     if args.json:
@@ -282,10 +282,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.WARNING,
                         format="%(levelname)s %(name)s: %(message)s")
-    from protocols.errors import ProtocolError
-    from sessions.runner import RunError
-    from devices.base import DeviceError
-    from sessions.store import StoreError
+    from handlab.protocols.errors import ProtocolError
+    from handlab.sessions.runner import RunError
+    from handlab.devices.base import DeviceError
+    from handlab.sessions.store import StoreError
 
     try:
         return _COMMANDS[args.command](args)

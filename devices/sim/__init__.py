@@ -1,0 +1,1 @@
+"""Simulated worlds, subjects and the simulated drivers that read from them."""

@@ -1,0 +1,7 @@
+"""``python -m handlab.cli``: the ``handlab`` command."""
+
+import sys
+
+from handlab.cli import main
+
+sys.exit(main())
