@@ -67,7 +67,7 @@ def format_f(F: float, df1: float, df2: float, p: float) -> str:
 
 
 def anova_sentences(table: pd.DataFrame, dv_label: str, alpha: float = 0.05) -> list[str]:
-    """One plain sentence per effect of an :func:`analysis.stats.rm_anova` table.
+    """One plain sentence per effect of an :func:`handlab.analysis.stats.rm_anova` table.
 
     Each sentence says whether sphericity could be assumed and whether the effect is
     significant at ``alpha``. When Mauchly's p < alpha, or Mauchly's test is not computable,
@@ -77,7 +77,7 @@ def anova_sentences(table: pd.DataFrame, dv_label: str, alpha: float = 0.05) -> 
     Parameters
     ----------
     table : pandas.DataFrame
-        Output of :func:`analysis.stats.rm_anova`.
+        Output of :func:`handlab.analysis.stats.rm_anova`.
     dv_label : str
         How to name the dependent variable in the text, e.g. "grip error".
     alpha : float, default 0.05

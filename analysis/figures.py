@@ -17,8 +17,8 @@ import pandas as pd
 
 from handlab.analysis.errors import AnalysisError
 
-__all__ = ["force_trace_figure", "regulated_force_figure", "metric_boxplot_figure",
-           "DPI", "PLOT_RATE_HZ"]
+__all__ = ["new_figure", "save_figure", "force_trace_figure", "regulated_force_figure",
+           "metric_boxplot_figure", "DPI", "PLOT_RATE_HZ"]
 
 logger = logging.getLogger(__name__)
 
@@ -29,9 +29,9 @@ PLOT_RATE_HZ = 10.0
 _LEVEL_COLOURS = ("#4477aa", "#ee6677", "#228833", "#ccbb44", "#66ccee", "#aa3377")
 
 
-def _figure(width_in: float, height_in: float, *, left_in: float = 0.75, right_in: float = 0.2,
-            top_in: float = 0.55, bottom_in: float = 0.6, hspace: float = 0.35,
-            wspace: float = 0.2) -> Any:
+def new_figure(width_in: float, height_in: float, *, left_in: float = 0.75,
+               right_in: float = 0.2, top_in: float = 0.55, bottom_in: float = 0.6,
+               hspace: float = 0.35, wspace: float = 0.2) -> Any:
     """A Figure on an Agg canvas with fixed margins in inches (no layout engine: fast)."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
@@ -44,7 +44,8 @@ def _figure(width_in: float, height_in: float, *, left_in: float = 0.75, right_i
     return fig
 
 
-def _save(fig: Any, path: Path) -> Path:
+def save_figure(fig: Any, path: Path) -> Path:
+    """Write ``fig`` as a PNG at ``path`` (its folder created) and return the path."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=DPI, metadata={"Software": None})
@@ -94,7 +95,7 @@ def force_trace_figure(subject: str, traces: Mapping[str, pd.DataFrame], levels:
     subject : str
         Subject id, for the title.
     traces : mapping of str to DataFrame
-        Object name -> ``analysis.store_io.force_trace`` table (``t_s`` and
+        Object name -> ``handlab.analysis.store_io.force_trace`` table (``t_s`` and
         ``force_<finger>_n`` used), in panel order.
     levels : DataFrame
         This subject's rows of ``trials_table``: ``object, started_s, level_start_s,
@@ -119,7 +120,7 @@ def force_trace_figure(subject: str, traces: Mapping[str, pd.DataFrame], levels:
     if not traces:
         raise AnalysisError(f"subject {subject!r}: no force traces to plot")
     col = f"force_{finger}_n"
-    fig = _figure(9.0, 2.3 * len(traces) + 1.5, bottom_in=1.15)
+    fig = new_figure(9.0, 2.3 * len(traces) + 1.5, bottom_in=1.15)
     axes = fig.subplots(len(traces), 1, squeeze=False)[:, 0]
     ymax = 0.0
     for ax, (obj, trace) in zip(axes, traces.items()):
@@ -158,7 +159,7 @@ def force_trace_figure(subject: str, traces: Mapping[str, pd.DataFrame], levels:
     axes[-1].set_xlabel("time since trial start [s]", fontsize=10)
     _figure_legend(fig, axes)
     fig.suptitle(f"Fig. 6 - {finger} force, subject {subject}", fontsize=12)
-    return _save(fig, Path(path))
+    return save_figure(fig, Path(path))
 
 
 def regulated_force_figure(traces: Mapping[tuple[str, str], pd.DataFrame], trials: pd.DataFrame,
@@ -170,7 +171,7 @@ def regulated_force_figure(traces: Mapping[tuple[str, str], pd.DataFrame], trial
     Parameters
     ----------
     traces : mapping of (subject, object) to DataFrame
-        ``analysis.store_io.force_trace`` tables (``t_s`` and ``force_<finger>_n`` used).
+        ``handlab.analysis.store_io.force_trace`` tables (``t_s`` and ``force_<finger>_n`` used).
     trials : DataFrame
         ``trials_table`` rows: ``subject, object, level_index, level_n, level_start_s,
         level_end_s, tolerance_n, mean_force_n``.
@@ -197,7 +198,7 @@ def regulated_force_figure(traces: Mapping[tuple[str, str], pd.DataFrame], trial
                                       "level_start_s", "level_end_s", "tolerance_n",
                                       "mean_force_n"])
     col = f"force_{finger}_n"
-    fig = _figure(9.0, 2.2 * len(objects) + 1.5, bottom_in=1.15, hspace=0.25)
+    fig = new_figure(9.0, 2.2 * len(objects) + 1.5, bottom_in=1.15, hspace=0.25)
     axes = fig.subplots(len(objects), 1, squeeze=False, sharex=True)[:, 0]
     span = float((trials["level_end_s"] - trials["level_start_s"]).max())
     ymax = max(levels_n) * 1.3
@@ -259,7 +260,7 @@ def regulated_force_figure(traces: Mapping[tuple[str, str], pd.DataFrame], trial
                         ", ".join(f"{v:g} N" for v in levels_n) + ")", fontsize=10)
     _figure_legend(fig, axes)
     fig.suptitle(f"Fig. 7 - {finger} force over subjects, per object", fontsize=12)
-    return _save(fig, Path(path))
+    return save_figure(fig, Path(path))
 
 
 def metric_boxplot_figure(trials: pd.DataFrame, objects: Sequence[str],
@@ -286,7 +287,7 @@ def metric_boxplot_figure(trials: pd.DataFrame, objects: Sequence[str],
     """
     _check_columns(trials, "trials", ["subject", "object", "level_n", "settling_time_s",
                                       "sse_n2"])
-    fig = _figure(10.5, 4.6, right_in=1.45, bottom_in=0.85, wspace=0.22)
+    fig = new_figure(10.5, 4.6, right_in=1.45, bottom_in=0.85, wspace=0.22)
     axes = fig.subplots(1, 2)
     width = 0.8 / len(levels_n)
     for ax, (colname, label) in zip(axes, [("settling_time_s", "settling time [s]"),
@@ -327,4 +328,4 @@ def metric_boxplot_figure(trials: pd.DataFrame, objects: Sequence[str],
     axes[0].set_title("(a) settling time by object and level", fontsize=11)
     axes[1].set_title("(b) SSE of the transient by object and level", fontsize=11)
     fig.suptitle("Fig. 8 - transient metrics (one value per subject)", fontsize=12)
-    return _save(fig, Path(path))
+    return save_figure(fig, Path(path))

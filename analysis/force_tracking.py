@@ -1,4 +1,4 @@
-"""Metrics of force-level tracking (PROTOCOLS.md section 2; Meattini et al., sec. III-B).
+"""Metrics of force-level tracking (Meattini et al., sec. III-B).
 
 A force level is *reached* when the fingertip-force magnitude ``|f|`` enters the band
 ``[target - tolerance, target + tolerance]`` and stays inside it until the level ends.

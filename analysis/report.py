@@ -1,164 +1,152 @@
-"""The report of the force-level-tracking study: ``report.html`` and ``report.md``.
+"""A study's report, ``report.html`` and ``report.md``, built from the sections its protocol
+lists.
+
+The protocol stored with the store's sessions names the report's sections in its
+``[analysis]`` table, e.g. ``report = ["force-tracking"]`` (the registered sections are in
+:mod:`handlab.analysis.sections`). The report opens with one common header (study, protocol id,
+version and sha256, sessions and seeds, subjects, software, attempt counts, the attempts that
+did not complete and where the data came from), followed by the blocks of each listed section
+in order.
 
 Both files carry the same content, built once as a list of blocks (headings, paragraphs, tables,
 figures) and rendered twice. The HTML is self-contained apart from the PNG figures in
 ``figures/`` next to it: inline CSS, no JavaScript, no external URL.
-
-Sections, in order: header (study, protocol and its hash, sessions, seed, subjects, software,
-attempt counts, data source), methods in one paragraph, the per-level table, one two-way
-repeated-measures ANOVA per entry of the protocol's ``[analysis] anova`` list (exclusions, the
-table, APA sentences, pooled means or the significant effects), a summary, and the figures
-(Fig. 6 per subject, Fig. 7, Fig. 8).
 """
 
 from __future__ import annotations
 
-import importlib
-
 import logging
-import math
 from collections.abc import Sequence
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import pandas as pd
 
-from handlab.analysis import figures
-from handlab.analysis.render import Block as _Block
-from handlab.analysis.render import heading as _h
-from handlab.analysis.render import paragraph as _p
-from handlab.analysis.render import render_html as _render_html
-from handlab.analysis.render import render_md as _render_md
 from handlab.analysis.errors import AnalysisError
-from handlab.analysis.store_io import attempts_table, force_trace, session_protocol, trials_table
+from handlab.analysis.render import Block, heading, paragraph, render_html, render_md
+from handlab.analysis.sections import (ReportContext, get_section, report_problem, run_section,
+                                       section_names)
+from handlab.analysis.store_io import attempts_table, session_protocol, trials_table
 from handlab.sessions.store import StoreReader
 
-__all__ = ["write_report", "STUDY_PROTOCOL_ID"]
+__all__ = ["write_report", "report_sections", "header_blocks", "data_source"]
 
 logger = logging.getLogger(__name__)
 
-#: The protocol id this report is written for.
-STUDY_PROTOCOL_ID = "force-level-tracking"
-_KIND = "track-force-levels"
-#: Display names of the protocol's factor columns; they name the effects in the ANOVA text.
-_FACTOR_NAMES = {"object": "object", "level_n": "force level"}
-#: dv column -> (name in text, unit, decimals)
-_DV_INFO = {"settling_time_s": ("settling time", "s", 2), "sse_n2": ("SSE", "N²", 2)}
-_ANOVA_HEADER = ["effect", "F", "df", "p", "GG eps", "p GG", "HF eps", "p HF", "Mauchly W",
-                 "p Mauchly"]
 
+def report_sections(protocol: dict[str, Any], where: str = "the protocol") -> list[str]:
+    """The section names of a parsed protocol's ``[analysis] report`` list, checked.
 
-# -- number formatting --------------------------------------------------------------------------
+    Parameters
+    ----------
+    protocol : dict
+        The parsed protocol (``tomllib`` types).
+    where : str
+        What the protocol is, for the messages (e.g. ``"store 'x.sqlite', protocol 'y'"``).
 
-def _num(x: float, decimals: int) -> str:
-    return "-" if x is None or not math.isfinite(x) else f"{x:.{decimals}f}"
-
-
-def _mean_sd(values: Sequence[float], decimals: int) -> str:
-    v = np.asarray([x for x in values if x is not None and math.isfinite(x)], dtype=float)
-    if len(v) == 0:
-        return "-"
-    if len(v) == 1:
-        return f"{v[0]:.{decimals}f} (one value)"
-    return f"{v.mean():.{decimals}f} ± {v.std(ddof=1):.{decimals}f}"
-
-
-def _bounded(x: float) -> str:
-    """A statistic bounded by 1 (epsilon, W) without leading zero; HF epsilon may exceed 1."""
-    if x is None or not math.isfinite(x):
-        return "-"
-    if 0 <= x < 0.001:
-        return "< .001"
-    s = f"{x:.3f}"
-    return s.replace("0.", ".", 1) if abs(x) < 1 else s
-
-
-def _alpha(x: float) -> str:
-    """A significance level in APA style, e.g. ".05"."""
-    return f"{x:g}".removeprefix("0")
-
-
-def _level(x: float) -> str:
-    return f"{x:g} N"
-
-
-# -- the study description ------------------------------------------------------------------------
-
-@dataclass
-class _Design:
-    protocol: dict[str, Any]
-    objects: list[str]
-    levels_n: list[float]
-    alpha: float
-    sse_rate_hz: float
-    tolerance_n: float
-    finger: str
-    anova: list[dict[str, Any]]
-
-
-def _design(protocol: dict[str, Any]) -> _Design:
-    blocks = protocol.get("blocks", [])
-    track = [(b, t) for b in blocks for t in b.get("trials", []) if t.get("kind") == _KIND]
-    if not track:
-        raise AnalysisError(f"the protocol has no {_KIND!r} trial; write_report handles the "
-                            f"{STUDY_PROTOCOL_ID!r} study only")
-    block, trial = track[0]
-    objects = list(block.get("factors", {}).get("object", [])) or list(protocol.get("objects", {}))
-    if not objects:
-        raise AnalysisError("the protocol names no objects (blocks.factors.object)")
+    Raises
+    ------
+    AnalysisError
+        The protocol has no ``[analysis] report`` key, or the list is not a list of registered
+        section names each listed once (the message names ``handlab.analysis.report[i]``).
+    """
     analysis = protocol.get("analysis", {})
-    anova = analysis.get("anova", [])
-    for spec in anova:
-        if spec.get("dv") not in _DV_INFO:
-            raise AnalysisError(f"[analysis] anova dv {spec.get('dv')!r} is not one this report "
-                                f"knows; expected one of {sorted(_DV_INFO)}")
-    return _Design(protocol=protocol, objects=objects,
-                   levels_n=[float(x) for x in trial.get("levels_n", [])],
-                   alpha=float(analysis.get("alpha", 0.05)),
-                   sse_rate_hz=float(analysis.get("sse_sample_rate_hz", 100.0)),
-                   tolerance_n=float(trial.get("tolerance_n", float("nan"))),
-                   finger=str(trial.get("finger", "thumb")), anova=anova)
+    if not isinstance(analysis, dict) or "report" not in analysis:
+        raise AnalysisError(
+            f"{where}: the protocol has no [analysis] report key, so there is nothing to choose "
+            "the report's sections by; add report = [\"<section>\", ...] to its [analysis] "
+            "table, naming sections from "
+            f"{', '.join(repr(n) for n in section_names())}, and run the sessions again with "
+            "that protocol; to report this store as it is, name the sections: handlab report "
+            "STORE --out DIR --sections NAME ... (write_report(..., sections=[...]))")
+    problem = report_problem(analysis["report"])
+    if problem is not None:
+        raise AnalysisError(f"{where}: {problem}")
+    return list(analysis["report"])
 
 
-def _header(sessions: list[dict[str, Any]], design: _Design,
-            attempts: pd.DataFrame, subjects: list[str]) -> list[_Block]:
-    proto = design.protocol.get("protocol", {})
-    s0 = sessions[0]
-    blocks = [_h(1, f"Report: {proto.get('title', s0['study'])}")]
+def _subjects_item(ctx: ReportContext) -> str:
+    rows = ctx.reader.subjects()
+    ids = sorted({r["subject"] for r in rows} | set(ctx.trials["subject"]))
+    planned = ctx.protocol.get("protocol", {}).get("subjects_planned")
+    count = f"{len(ids)} of {planned} planned" if planned is not None else f"{len(ids)}"
+    text = f"Subjects: {count} ({', '.join(ids)})"
+    if ctx.several_sessions:
+        per = {s["name"]: [r["subject"] for r in rows if r["session"] == s["name"]]
+               for s in ctx.sessions}
+        text += "; per session: " + "; ".join(f"{name}: {', '.join(subs) or 'none'}"
+                                              for name, subs in per.items())
+    return text
+
+
+def _counts(statuses: pd.Series) -> str:
+    counts = statuses.value_counts()
+    text = (f"{int(counts.get('completed', 0))} completed, {int(counts.get('aborted', 0))} "
+            f"aborted, {int(counts.get('failed', 0))} failed")
+    if counts.get("running", 0):
+        text += f", {int(counts['running'])} still running"
+    return text
+
+
+def header_blocks(ctx: ReportContext, kinds: Sequence[str] = ()) -> list[Block]:
+    """The report's opening: title, the facts list, the data source and the attempts that did
+    not complete.
+
+    Parameters
+    ----------
+    ctx : ReportContext
+    kinds : sequence of str
+        The trial kinds the report's sections read; the attempts of each are counted apart.
+
+    Returns
+    -------
+    list of Block
+        A level-1 heading ``Report: <protocol title>``; a list with the study, the protocol (id,
+        version, source, text sha256), the sessions (status, seed), the subjects (``N of M
+        planned`` when the protocol gives ``[protocol] subjects_planned``), the software
+        versions and the attempt counts (all, and per kind of ``kinds``); a paragraph on where
+        the data came from; and, when any attempt did not complete, a table of those attempts
+        with their reasons.
+    """
+    proto = ctx.protocol.get("protocol", {})
+    s0 = ctx.sessions[0]
+    attempts = ctx.attempts
+    blocks = [heading(1, f"Report: {proto.get('title', proto.get('id', s0['protocol_id']))}")]
     items = [f"Study: {s0['study']}",
-             f"Protocol: {proto.get('id', s0['protocol_id'])} version {proto.get('version', '?')}"
-             f" (source: {proto.get('source', 'not stated')}), protocol text sha256 "
-             f"{s0['protocol_sha256']}",
+             f"Protocol: {proto.get('id', s0['protocol_id'])} version "
+             f"{proto.get('version', '?')} (source: {proto.get('source', 'not stated')}), "
+             f"protocol text sha256 {s0['protocol_sha256']}",
              "Session(s): " + "; ".join(f"{s['name']} (status {s['status']}, seed {s['seed']})"
-                                        for s in sessions),
-             f"Subjects: {len(subjects)} ({', '.join(subjects)})"]
-    soft = sorted({f"{k} {v}" for s in sessions for k, v in s["software"].items()})
-    items.append("Software: " + ", ".join(soft))
-    counts = attempts["status"].value_counts()
-    meas = attempts[attempts["kind"] == _KIND]["status"].value_counts()
-    items.append(
-        f"Attempts: {len(attempts)} in all, {int(counts.get('completed', 0))} completed, "
-        f"{int(counts.get('aborted', 0))} aborted, {int(counts.get('failed', 0))} failed"
-        + (f", {int(counts['running'])} still running" if counts.get("running", 0) else "")
-        + f"; of these {int(meas.sum())} force-tracking trials: "
-        f"{int(meas.get('completed', 0))} completed, {int(meas.get('aborted', 0))} aborted, "
-        f"{int(meas.get('failed', 0))} failed")
-    blocks.append(_Block("list", items=items))
-    blocks.append(_p(_data_source(sessions)))
+                                        for s in ctx.sessions),
+             _subjects_item(ctx),
+             "Software: " + ", ".join(sorted({f"{k} {v}" for s in ctx.sessions
+                                              for k, v in s["software"].items()}))]
+    text = f"Attempts: {len(attempts)} in all, {_counts(attempts['status'])}"
+    per_kind = [f"{kind}: {int((attempts['kind'] == kind).sum())} "
+                f"({_counts(attempts.loc[attempts['kind'] == kind, 'status'])})"
+                for kind in dict.fromkeys(kinds)]
+    if per_kind:
+        text += "; of these, trials of the kinds reported below: " + "; ".join(per_kind)
+    items.append(text)
+    blocks.append(Block("list", items=items))
+    blocks.append(paragraph(data_source(ctx.sessions)))
     bad = attempts[attempts["status"] != "completed"]
     if len(bad):
+        header = ["subject", "plan entry", "attempt", "kind", "status", "reason"]
         rows = [[r.subject, str(r.plan_index), str(r.attempt), r.kind, r.status,
                  r.reason or "(no reason recorded)"] for r in bad.itertuples(index=False)]
-        blocks.append(_Block("table", text="Attempts that did not complete (each plan entry is "
-                             "run again until it completes; only completed trials are analysed)",
-                             header=["subject", "plan entry", "attempt", "kind", "status",
-                                     "reason"], rows=rows))
+        if ctx.several_sessions:
+            header = ["session", *header]
+            rows = [[r.session, *row] for r, row in zip(bad.itertuples(index=False), rows)]
+        blocks.append(Block("table", text="Attempts that did not complete (each plan entry is "
+                            "run again until it completes; only completed trials are analysed)",
+                            header=header, rows=rows))
     return blocks
 
 
-def _data_source(sessions: list[dict[str, Any]]) -> str:
+def data_source(sessions: list[dict[str, Any]]) -> str:
+    """One sentence on where the data came from: the driver bound to each device role, and
+    whether every role was simulated (a dry run)."""
     roles: dict[str, set[str]] = {}
     for s in sessions:
         for role, binding in s["devices"].items():
@@ -178,248 +166,22 @@ def _data_source(sessions: list[dict[str, Any]]) -> str:
     return text + "."
 
 
-def _methods(design: _Design) -> _Block:
-    return _p(
-        f"Metrics (PROTOCOLS.md section 2): |f_{design.finger[0].upper()}| is the norm of the "
-        f"{design.finger} fingertip force (3 axes), linearly resampled at "
-        f"{design.sse_rate_hz:g} Hz from each level change. A level is reached when the force "
-        f"enters [target - {design.tolerance_n:g}, target + {design.tolerance_n:g}] N (edges "
-        "included) and stays there until the level ends; the settling time runs from the level "
-        "change to that moment. SSE is the sum of squared errors (N²) over the transient, the "
-        "samples from the level change to the settling moment; for a level that never settles "
-        "the transient is the whole level. The regulated force is the mean of the settled part "
-        "of the level. Across subjects, values are given as mean ± SD (SD with ddof = 1).")
+def _one_protocol(sessions: list[dict[str, Any]], store_path: str | Path) -> None:
+    """Refuse a store whose sessions ran different protocol texts."""
+    by_hash: dict[str, list[str]] = {}
+    for s in sessions:
+        by_hash.setdefault(s["protocol_sha256"], []).append(s["name"])
+    if len(by_hash) > 1:
+        which = "; ".join(f"sha256 {h[:12]}: {'session' if len(names) == 1 else 'sessions'} "
+                          f"{', '.join(names)}" for h, names in by_hash.items())
+        raise AnalysisError(f"store {str(store_path)!r}: the sessions ran different protocol "
+                            f"texts ({which}); a report covers one protocol text, so report them "
+                            "from separate stores")
 
 
-def _level_table(trials: pd.DataFrame, design: _Design) -> _Block:
-    rows = []
-    for obj in design.objects:
-        for level in design.levels_n:
-            sel = trials[(trials["object"] == obj) & np.isclose(trials["level_n"], level)]
-            n = len(sel)
-            settled = int(sel["settled"].sum())
-            rows.append([obj, _level(level), f"{settled}/{n}",
-                         _mean_sd(sel["mean_force_n"].tolist(), 3),
-                         _mean_sd(sel["sd_force_n"].tolist(), 3),
-                         _mean_sd(sel["settling_time_s"].tolist(), 2),
-                         str(int(sel["settling_time_s"].notna().sum())),
-                         _mean_sd(sel["sse_n2"].tolist(), 2),
-                         str(int(sel["sse_n2"].notna().sum()))])
-    return _Block("table", text="Per object and level, over subjects (mean ± SD). Regulated "
-                  "force: per-subject mean of the settled part; within-level SD: per-subject SD "
-                  "of the settled part. Levels that never settled have no settling time and no "
-                  "regulated force.",
-                  header=["object", "level", "settled", "regulated force [N]",
-                          "within-level SD [N]", "settling time [s]", "n", "SSE [N²]", "n"],
-                  rows=rows)
-
-
-# -- the ANOVA ----------------------------------------------------------------------------------
-
-@dataclass
-class _AnovaResult:
-    dv: str
-    blocks: list[_Block]
-    significant: list[str]
-    pooled: str | None
-    ran: bool
-
-
-def _exclusion_reasons(cells: pd.DataFrame, dv: str, subject: str, objects: list[str],
-                       levels: list[float]) -> str:
-    """Why a subject has no complete set of cells for ``dv``, e.g. "box at 0.6 N never settled"."""
-    parts = []
-    for obj in objects:
-        sel = cells[(cells["subject"] == subject) & (cells["object"] == obj)]
-        if not sel["present"].any():
-            parts.append(f"no completed {obj} trial")
-            continue
-        for level in levels:
-            row = sel[np.isclose(sel["level_n"], level)]
-            if row.empty or not bool(row["present"].iloc[0]):
-                parts.append(f"no result for {obj} at {_level(level)}")
-            elif not math.isfinite(float(row[dv].iloc[0])):
-                if dv == "settling_time_s" and not bool(row["settled"].iloc[0]):
-                    parts.append(f"{obj} at {_level(level)} never settled")
-                else:
-                    parts.append(f"{obj} at {_level(level)} has no {_DV_INFO[dv][0]}")
-    return "; ".join(parts) if parts else "excluded by rm_anova (no missing cell found here)"
-
-
-def _effect_name(effect: str) -> str:
-    """"object" -> "the main effect of object"; "a * b" -> "the interaction of a and b"."""
-    parts = str(effect).split(" * ")
-    if len(parts) == 1:
-        return f"the main effect of {parts[0]}"
-    return f"the interaction of {' and '.join(parts)}"
-
-
-def _gg_corrected(row: Any, alpha: float) -> bool:
-    """Whether the GG-corrected test is the one reported (rule of ``apa.anova_sentences``)."""
-    return bool(row.df1 > 1 and (not math.isfinite(row.mauchly_p) or row.mauchly_p < alpha))
-
-
-def _anova_table_rows(table: pd.DataFrame) -> list[list[str]]:
-    from handlab.analysis.apa import format_df, format_p
-
-    def p(x: float) -> str:
-        return "-" if x is None or not math.isfinite(x) else format_p(float(x))
-
-    rows = []
-    for r in table.itertuples(index=False):
-        if r.mauchly_w is None or not math.isfinite(r.mauchly_w):
-            note = str(r.sphericity_note) or "not computable"
-            w_cell = note
-            pw_cell = "not computable" if note.startswith("not computable") else "-"
-        else:
-            w_cell, pw_cell = _bounded(float(r.mauchly_w)), p(r.mauchly_p)
-        rows.append([str(r.effect), f"{r.F:.2f}", f"{format_df(r.df1)}, {format_df(r.df2)}",
-                     p(r.p_unc), _bounded(r.eps_gg), p(r.p_gg), _bounded(r.eps_hf), p(r.p_hf),
-                     w_cell, pw_cell])
-    return rows
-
-
-def _run_anova(trials: pd.DataFrame, spec: dict[str, Any], design: _Design,
-               subjects: list[str]) -> _AnovaResult:
-    from handlab.analysis.apa import anova_sentences, format_f
-    from handlab.analysis.stats import StatsError, rm_anova
-
-    dv = spec["dv"]
-    label, unit, dec = _DV_INFO[dv]
-    within = list(spec.get("within", ["object", "level_n"]))
-    unknown = [w for w in within if w not in _FACTOR_NAMES]
-    if unknown:
-        raise AnalysisError(f"[analysis] anova within {unknown} is not a factor of this study; "
-                            f"expected {sorted(_FACTOR_NAMES)}")
-    names = [_FACTOR_NAMES[w] for w in within]
-    title = f"{label[0].upper()}{label[1:]}: two-way repeated-measures ANOVA (" + \
-        " × ".join(n.capitalize() for n in names) + ")"
-    blocks: list[_Block] = [_h(3, title)]
-    # every subject x object x level cell, present or not, so missing trials show up too
-    grid = pd.MultiIndex.from_product([subjects, design.objects, design.levels_n],
-                                      names=["subject", "object", "level_n"]).to_frame(index=False)
-    have = trials[["subject", "object", "level_n", "settled", dv]].copy()
-    have["present"] = True
-    cells = grid.merge(have, on=["subject", "object", "level_n"], how="left")
-    cells["present"] = cells["present"].eq(True)
-    cells[dv] = pd.to_numeric(cells[dv]).astype(float)
-    complete = [s for s in subjects
-                if cells.loc[cells["subject"] == s, dv].notna().all()]
-    incomplete = [s for s in subjects if s not in complete]
-    reasons = {s: _exclusion_reasons(cells, dv, s, design.objects, design.levels_n)
-               for s in incomplete}
-    short = "settling-time" if dv == "settling_time_s" else label
-    for s in incomplete:
-        blocks.append(_p(f"{s} left out of the {short} ANOVA: {reasons[s]}."))
-    if dv == "sse_n2" and not trials["settled"].all():
-        uns = trials[~trials["settled"]]
-        blocks.append(_p("Levels that never settled keep their SSE, computed over the whole "
-                         "level, in this ANOVA: " + "; ".join(
-                             f"{r.subject} {r.object} at {_level(r.level_n)}"
-                             for r in uns.itertuples(index=False)) + "."))
-    if len(complete) < 2:
-        blocks.append(_p(f"The {short} ANOVA cannot be run: it needs at least 2 subjects with a "
-                         f"value in every object × level cell, and {len(complete)} "
-                         f"({', '.join(complete) or 'none'}) of {len(subjects)} have one."))
-        return _AnovaResult(dv, blocks, [], None, ran=False)
-    data = cells[["subject", "object", "level_n", dv]].rename(
-        columns=dict(zip(within, names)))
-    data[_FACTOR_NAMES["object"]] = pd.Categorical(data[_FACTOR_NAMES["object"]],
-                                                   categories=design.objects, ordered=True)
-    try:
-        table = rm_anova(data, dv=dv, subject="subject", within=names, missing="listwise")
-    except StatsError as exc:
-        logger.warning("%s ANOVA not run: %s", label, exc)
-        blocks.append(_p(f"The {short} ANOVA cannot be run: {exc}."))
-        return _AnovaResult(dv, blocks, [], None, ran=False)
-    excluded = list(table.attrs.get("excluded_subjects", []))
-    if set(excluded) != set(incomplete):
-        logger.warning("rm_anova excluded %s, the report expected %s", excluded, incomplete)
-        for s in sorted(set(excluded) - set(incomplete)):
-            blocks.append(_p(f"{s} left out of the {short} ANOVA by listwise deletion."))
-    complete = [s for s in complete if s not in excluded]
-    alpha = _alpha(design.alpha)
-    blocks.append(_p(f"{len(complete)} subjects in the analysis ({', '.join(complete)}); α = "
-                     f"{alpha}; Mauchly's test for every effect with more than 1 df; "
-                     "Greenhouse-Geisser (GG) and Huynh-Feldt (HF) corrections; the decision "
-                     "uses the GG-corrected p where Mauchly's test rejected sphericity or could "
-                     "not be computed."))
-    blocks.append(_Block("table", text=f"{label} [{unit}]: repeated-measures ANOVA. GG/HF eps: "
-                         "Greenhouse-Geisser / Huynh-Feldt epsilon (HF as car prints it, not "
-                         "clipped at 1; p HF uses min(1, eps)).",
-                         header=_ANOVA_HEADER, rows=_anova_table_rows(table)))
-    sentences = anova_sentences(table, label, design.alpha)
-    blocks.append(_p(" ".join(sentences)))
-    for note in table.attrs.get("notes", []):
-        blocks.append(_p(f"Note: {note}"))
-    significant = []
-    for r in table.itertuples(index=False):
-        corrected = _gg_corrected(r, design.alpha)
-        p = float(r.p_gg) if corrected else float(r.p_unc)
-        if p < design.alpha:
-            eps = float(r.eps_gg) if corrected else 1.0
-            significant.append(f"{_effect_name(r.effect)} "
-                               f"({format_f(r.F, eps * r.df1, eps * r.df2, p)})")
-    used_vals = cells.loc[cells["subject"].isin(complete), dv].to_numpy(dtype=float)
-    pooled = (f"{label} {used_vals.mean():.{dec}f} ± {used_vals.std(ddof=1):.{dec}f} {unit} "
-              f"(n = {len(used_vals)} values from {len(complete)} subjects)")
-    if significant:
-        blocks.append(_p(f"Significant at α = {alpha}: " + "; ".join(significant) + "."))
-    else:
-        blocks.append(_p(f"No effect on {label} was significant at α = {alpha}, so the "
-                         f"values are pooled over objects and levels: {pooled}."))
-    return _AnovaResult(dv, blocks, significant, None if significant else pooled, ran=True)
-
-
-def _summary(results: list[_AnovaResult], design: _Design) -> _Block:
-    ran = [r for r in results if r.ran]
-    if not ran:
-        return _p("No ANOVA could be run (see above).")
-    pooled = [r.pooled for r in ran if r.pooled is not None]
-    parts = []
-    if pooled and len(pooled) == len(ran):
-        parts.append(f"No effect was significant at α = {_alpha(design.alpha)}; pooled over "
-                     "objects and levels: " + ", ".join(pooled) + ".")
-    else:
-        if pooled:
-            parts.append("Pooled over objects and levels (no significant effect): "
-                         + ", ".join(pooled) + ".")
-        for r in ran:
-            if r.significant:
-                label = _DV_INFO[r.dv][0]
-                parts.append(f"{label[0].upper()}{label[1:]}: significant at α = "
-                             f"{_alpha(design.alpha)}: " + "; ".join(r.significant) + ".")
-    skipped = [r for r in results if not r.ran]
-    for r in skipped:
-        parts.append(f"The {_DV_INFO[r.dv][0]} ANOVA could not be run (see above).")
-    return _p(" ".join(parts))
-
-
-# -- the report -------------------------------------------------------------------------------
-
-#: The other studies' reports: protocol ids that share a report -> "module:function". A store
-#: is reported by the entry whose ids include all of its sessions' protocols.
-STUDY_REPORTS: dict[tuple[str, ...], str] = {
-    ("target-acquisition", "balance"): "handlab.analysis.report_cursor:write_cursor_report",
-    ("aan-grasp",): "handlab.analysis.report_glove:write_glove_report",
-    ("esf-grasp-sets",): "handlab.analysis.report_esf:write_esf_report",
-    ("gesture-elm",): "handlab.analysis.report_gesture:write_gesture_report",
-    ("motion-patterns-svm",): "handlab.analysis.report_patterns:write_patterns_report",
-}
-
-
-def _study_writer(ids: set[str]) -> Any:
-    """The report function for a store holding sessions of the protocols ``ids`` (None for
-    the force-tracking study, which this module reports)."""
-    for group, target in STUDY_REPORTS.items():
-        if ids and ids <= set(group):
-            module, name = target.split(":")
-            return getattr(importlib.import_module(module), name)
-    return None
-
-
-def write_report(store_path: str | Path, out_dir: str | Path) -> Path:
-    """Write ``report.html``, ``report.md`` and ``figures/*.png`` for a force-tracking store.
+def write_report(store_path: str | Path, out_dir: str | Path, *,
+                 sections: Sequence[str] | None = None) -> Path:
+    """Write ``report.html``, ``report.md`` and ``figures/*.png`` for a store.
 
     Parameters
     ----------
@@ -428,6 +190,9 @@ def write_report(store_path: str | Path, out_dir: str | Path) -> Path:
     out_dir : str or Path
         Folder for the report; created when missing. Existing report files and figures in it
         are replaced.
+    sections : sequence of str, optional
+        The sections to write instead of the stored protocol's ``[analysis] report`` list (for
+        a store whose protocol has none, or to write part of a report).
 
     Returns
     -------
@@ -437,111 +202,59 @@ def write_report(store_path: str | Path, out_dir: str | Path) -> Path:
     Raises
     ------
     AnalysisError
-        The store holds another study, sessions with different protocol texts, or no completed
-        force-tracking trial.
+        The store holds no session, or sessions that ran different protocol texts (the message
+        names their hashes); the protocol has no ``[analysis] report`` key (and ``sections`` is
+        not given); a section name is not registered (the message names
+        ``handlab.analysis.report[i]``, the bad value, the registered names and the nearest one); the
+        store has no completed trial of the kinds a section reads; a section cannot be
+        written from the data.
     sessions.store.StoreError
         The store cannot be opened.
 
     Notes
     -----
-    The report shows, in order: the header (study, protocol id/version/sha256, sessions and
-    seeds, subjects, software versions, attempt counts and the attempts that did not complete,
-    where the data came from), the metric definitions, the per-level table (regulated force,
-    settling time and SSE per object x level over subjects), one two-way repeated-measures
-    ANOVA per ``[analysis] anova`` entry of the protocol (subjects with a missing cell, e.g. a
-    level that never settled, are left out listwise and named with the reason; table with
-    GG/HF corrections and Mauchly's test; APA sentences; pooled means when nothing is
-    significant), a summary, and Fig. 6 (force trace per subject, one panel per object),
-    Fig. 7 (force over subjects aligned on the level changes, with the regulated force per
-    level) and Fig. 8 (box plots of settling time and SSE by object and level).
+    The report shows the common header (:func:`header_blocks`), then each section's blocks in
+    the listed order. The protocol id never selects anything: a protocol copied under another
+    id gets the same report.
     """
     out = Path(out_dir)
-    fig_dir = out / "figures"
     with StoreReader(store_path) as reader:
-        sessions = reader.sessions()
-        if not sessions:
+        all_sessions = reader.sessions()
+        if not all_sessions:
             raise AnalysisError(f"store {str(store_path)!r} holds no session; run one first")
-        ids = {s["protocol_id"] for s in sessions}
-        writer = _study_writer(ids)
-        if writer is not None:
-            reader.close()
-            return writer(store_path, out_dir)
-        other = sorted(ids - {STUDY_PROTOCOL_ID})
-        if other:
-            known = [p for group in STUDY_REPORTS for p in group]
-            raise AnalysisError(f"write_report handles the {STUDY_PROTOCOL_ID!r} study and the "
-                                f"studies {known}, each in a store of its own, but the store "
-                                f"holds protocol(s) {sorted(ids)}")
+        _one_protocol(all_sessions, store_path)
+        protocol = session_protocol(reader, all_sessions[0]["name"])
+        pid = protocol.get("protocol", {}).get("id", all_sessions[0]["protocol_id"])
+        where = f"store {str(store_path)!r}, protocol {pid!r}"
+        if sections is None:
+            names = report_sections(protocol, where)
+        else:
+            problem = report_problem(sections, "sections")
+            if problem is not None:
+                raise AnalysisError(f"{where}: {problem}")
+            names = list(sections)
+        key = "analysis.report" if sections is None else "sections"
+        completed_kinds = {a["kind"] for a in reader.attempts(status="completed")}
+        kinds: list[str] = []
+        for i, name in enumerate(names):
+            section = get_section(name, f"{key}[{i}]")
+            if not completed_kinds & set(section.kinds):
+                expected = " or ".join(repr(k) for k in section.kinds)
+                raise AnalysisError(f"{where}: {key}[{i}] = {name!r} reads trials of kind "
+                                    f"{expected}, but the store has no completed trial of "
+                                    f"{'that kind' if len(section.kinds) == 1 else 'these kinds'}")
+            kinds += [k for k in section.kinds if k not in kinds]
+        fig_dir = out / "figures"
         fig_dir.mkdir(parents=True, exist_ok=True)
-        hashes = {s["protocol_sha256"] for s in sessions}
-        if len(hashes) > 1:
-            raise AnalysisError("the sessions in this store ran different protocol texts "
-                                f"(sha256 {sorted(h[:12] for h in hashes)}); report them "
-                                "from separate stores")
-        design = _design(session_protocol(reader, sessions[0]["name"]))
-        trials = trials_table(reader)
-        attempts = attempts_table(reader)
-        if trials.empty:
-            raise AnalysisError(f"store {str(store_path)!r} has no completed {_KIND!r} trial "
-                                "to report")
-        subjects = sorted({r["subject"] for r in reader.subjects()} | set(trials["subject"]))
-        blocks = _header(sessions, design, attempts, subjects)
-        blocks.append(_h(2, "Methods"))
-        blocks.append(_methods(design))
-        blocks.append(_h(2, "Per-level results"))
-        blocks.append(_level_table(trials, design))
-        blocks.append(_h(2, "Statistics"))
-        results = [_run_anova(trials, spec, design, subjects) for spec in design.anova]
-        for r in results:
-            blocks.extend(r.blocks)
-        if not design.anova:
-            blocks.append(_p("The protocol's [analysis] section requests no ANOVA."))
-        blocks.append(_h(2, "Summary"))
-        blocks.append(_summary(results, design))
-        blocks.append(_h(2, "Figures"))
-        blocks.extend(_figures(reader, trials, design, fig_dir, out))
-    title = f"{design.protocol.get('protocol', {}).get('title', 'report')}"
+        ctx = ReportContext(reader=reader, store_path=Path(store_path), sessions=all_sessions,
+                            trials=trials_table(reader, with_kind=True),
+                            attempts=attempts_table(reader), protocol=protocol, out_dir=out,
+                            fig_dir=fig_dir)
+        blocks = header_blocks(ctx, kinds)
+        for name in names:
+            blocks += run_section(name, ctx)
     html_path = out / "report.html"
-    html_path.write_text(_render_html(blocks, title), encoding="utf-8")
-    (out / "report.md").write_text(_render_md(blocks), encoding="utf-8")
-    logger.info("report written to %s", html_path)
+    html_path.write_text(render_html(blocks, f"handlab report: {pid}"), encoding="utf-8")
+    (out / "report.md").write_text(render_md(blocks), encoding="utf-8")
+    logger.info("report of %s (sections %s) written to %s", pid, names, html_path)
     return html_path
-
-
-def _figures(reader: StoreReader, trials: pd.DataFrame, design: _Design, fig_dir: Path,
-             out: Path) -> list[_Block]:
-    completed = [a for a in reader.attempts(status="completed") if a["kind"] == _KIND]
-    traces: dict[tuple[str, str], pd.DataFrame] = {}
-    for att in completed:
-        key = (att["subject"], str(att["conditions"].get("object")))
-        if key in traces:
-            logger.warning("subject %s has several completed %s trials; plotting the last",
-                           *key)
-        traces[key] = force_trace(reader, att["id"])
-    blocks: list[_Block] = []
-    for subject in sorted(trials["subject"].unique()):
-        sel = {o: traces[(subject, o)] for o in design.objects if (subject, o) in traces}
-        rows = trials[trials["subject"] == subject]
-        path = figures.force_trace_figure(subject, sel, rows, fig_dir / f"fig6_trace_{subject}.png",
-                                          finger=design.finger)
-        blocks.append(_Block("figure", src=path.relative_to(out).as_posix(),
-                             alt=f"Fig. 6, force trace of {subject}",
-                             text=f"Fig. 6 ({subject}): {design.finger} force |f| [N] against "
-                             "time since the trial started [s], one panel per object; blue line: "
-                             "target, shaded: ± tolerance, dotted: level changes, triangles: "
-                             "settling moments."))
-    path = figures.regulated_force_figure(traces, trials, design.objects, design.levels_n,
-                                          fig_dir / "fig7_regulated_force.png",
-                                          finger=design.finger)
-    blocks.append(_Block("figure", src=path.relative_to(out).as_posix(),
-                         alt="Fig. 7, force over subjects per object",
-                         text="Fig. 7: force over subjects, aligned on each level change "
-                         "(line: mean, grey band: ± 1 SD); squares with error bars: mean ± SD "
-                         "over subjects of the regulated force of each level."))
-    path = figures.metric_boxplot_figure(trials, design.objects, design.levels_n,
-                                         fig_dir / "fig8_boxplots.png")
-    blocks.append(_Block("figure", src=path.relative_to(out).as_posix(),
-                         alt="Fig. 8, box plots of settling time and SSE",
-                         text="Fig. 8: settling time [s] (a) and SSE [N²] (b) by object, "
-                         "grouped by force level; dots: subjects."))
-    return blocks

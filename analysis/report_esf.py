@@ -1,21 +1,23 @@
-"""Report of the ESF grasp-set study (paper 001, sections 4.2 and 4.4).
+"""Report section of the ESF grasp sets (trial kind ``esf-grasp``).
 
-Sections: the header (sessions, subjects, attempts, software, data source), how grasps are
-counted, the success ratio per object per condition (NESF, WESF, WVM) for the healthy
-subjects pooled (the paper's Fig. 9) and for the amputee(s) (Fig. 12), each as a table and a
-grouped bar chart, the success ratio per subject, and for each group a paired test across
-objects of whether WESF exceeds NESF (and how WESF compares with WVM).
+Section ``esf-success-ratios``: how grasps are counted, the success ratio per object per
+condition (NESF, WESF, WVM: those present in the data) for the healthy subjects pooled (the
+paper's Fig. 9) and for the amputee(s) (Fig. 12), each as a table and a grouped bar chart, the
+success ratio per subject, and for each group a paired test across objects of whether WESF
+exceeds NESF (and how WESF compares with WVM).
 
 The success ratio of an object under a condition is successes / grasps over its rows: every
 grasp counts, whether it succeeded or not, and a retry after a slip is the next grasp.
 A subject is in the amputee group when the simulated profile stored with the session says so,
 or, for real subjects (no stored profile), when the pseudonymous id starts with ``amp``.
-Only the rows of esf-grasp trials of the esf-grasp-sets protocol are read; when the store holds
-several sessions, a subject is ``session/subject`` so that runs with the same ids stay apart.
+Only the rows of ``esf-grasp`` trials are read, and the objects are those of the data in
+first-seen order; when the store holds several sessions, a subject is ``session/subject`` so
+that runs with the same ids stay apart.
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -23,18 +25,25 @@ import pandas as pd
 
 from handlab.analysis.apa import format_p
 from handlab.analysis.errors import AnalysisError
-from handlab.analysis.render import Block, heading, paragraph, render_html, render_md
-from handlab.analysis.report_cursor import header_blocks
+from handlab.analysis.render import Block, heading, paragraph
+from handlab.analysis.sections import ReportContext
 from handlab.analysis.stats import StatsError, paired_tests
-from handlab.analysis.store_io import study_tables
 from handlab.sessions.store import StoreReader
 
-__all__ = ["write_esf_report", "PROTOCOL_ID", "CONDITIONS", "success_table", "amputee_subjects",
+__all__ = ["esf_success_ratios_section", "CONDITIONS", "success_table", "amputee_subjects",
            "paired_sentence"]
 
-PROTOCOL_ID = "esf-grasp-sets"
+_KIND = "esf-grasp"
+#: The feedback conditions of an ``esf-grasp`` trial, in report order.
 CONDITIONS = ("NESF", "WESF", "WVM")
 _COLOURS = {"NESF": "#bbbbbb", "WESF": "#4477aa", "WVM": "#ee6677"}
+_OTHER_COLOURS = ("#228833", "#ccbb44", "#66ccee", "#aa3377")
+
+
+def _conditions(trials: pd.DataFrame) -> list[str]:
+    """The conditions of the rows: those of :data:`CONDITIONS` first, then any other."""
+    have = list(dict.fromkeys(trials["condition"].dropna()))
+    return [c for c in CONDITIONS if c in have] + [c for c in have if c not in CONDITIONS]
 
 
 def amputee_subjects(reader: StoreReader) -> set[tuple[str, str]]:
@@ -51,14 +60,17 @@ def amputee_subjects(reader: StoreReader) -> set[tuple[str, str]]:
     return out
 
 
-def success_table(trials: pd.DataFrame) -> pd.DataFrame:
+def success_table(trials: pd.DataFrame,
+                  conditions: Sequence[str] = CONDITIONS) -> pd.DataFrame:
     """Success ratio per object and condition.
 
     Parameters
     ----------
     trials : DataFrame
-        ``esf-grasp`` rows of :func:`analysis.store_io.trials_table` (columns ``object,
+        ``esf-grasp`` rows of :func:`handlab.analysis.store_io.trials_table` (columns ``object,
         condition, success`` and ``grasp_type, target_grade``).
+    conditions : sequence of str
+        The conditions to give columns to (a condition without grasps gets zero counts).
 
     Returns
     -------
@@ -72,7 +84,7 @@ def success_table(trials: pd.DataFrame) -> pd.DataFrame:
         g = trials[trials["object"] == obj]
         row = {"object": obj, "grasp_type": g["grasp_type"].iloc[0],
                "target_grade": int(g["target_grade"].iloc[0])}
-        for c in CONDITIONS:
+        for c in conditions:
             s = g.loc[g["condition"] == c, "success"].astype(int)
             row[f"{c}_ratio"] = float(s.mean()) if len(s) else float("nan")
             row[f"{c}_successes"] = int(s.sum())
@@ -85,8 +97,12 @@ def _cell(k: int, n: int) -> str:
     return "-" if n == 0 else f"{100.0 * k / n:.1f} % ({k}/{n})"
 
 
-def _table_block(tab: pd.DataFrame, caption: str) -> Block:
-    conds = [c for c in CONDITIONS if tab[f"{c}_grasps"].sum() > 0]
+def _present(tab: pd.DataFrame, conditions: Sequence[str]) -> list[str]:
+    return [c for c in conditions if tab[f"{c}_grasps"].sum() > 0]
+
+
+def _table_block(tab: pd.DataFrame, conditions: Sequence[str], caption: str) -> Block:
+    conds = _present(tab, conditions)
     header = ["object", "grasp type", "target grade"] + conds
     rows = [[r["object"], r["grasp_type"], str(r["target_grade"])]
             + [_cell(r[f"{c}_successes"], r[f"{c}_grasps"]) for c in conds]
@@ -136,18 +152,19 @@ def _p(p: float) -> str:
     return text if text.startswith("<") else f"= {text}"
 
 
-def _bar_figure(tab: pd.DataFrame, path: Path, title: str) -> Path:
-    from handlab.analysis.figures import _figure, _save
+def _bar_figure(tab: pd.DataFrame, conditions: Sequence[str], path: Path, title: str) -> Path:
+    from handlab.analysis.figures import new_figure, save_figure
 
-    conds = [c for c in CONDITIONS if tab[f"{c}_grasps"].sum() > 0]
+    conds = _present(tab, conditions)
     n = len(tab)
-    fig = _figure(max(6.0, 0.75 * n + 1.5), 3.8, bottom_in=0.9)
+    fig = new_figure(max(6.0, 0.75 * n + 1.5), 3.8, bottom_in=0.9)
     ax = fig.add_subplot(1, 1, 1)
     width = 0.8 / max(1, len(conds))
     xs = np.arange(n)
     for i, c in enumerate(conds):
         ax.bar(xs + (i - (len(conds) - 1) / 2) * width, 100.0 * tab[f"{c}_ratio"].to_numpy(),
-               width, label=c, color=_COLOURS[c], edgecolor="#333333", linewidth=0.5)
+               width, label=c, color=_COLOURS.get(c, _OTHER_COLOURS[i % len(_OTHER_COLOURS)]),
+               edgecolor="#333333", linewidth=0.5)
     ax.set_xticks(xs)
     ax.set_xticklabels(list(tab["object"]))
     ax.set_ylim(0, 105)
@@ -158,40 +175,32 @@ def _bar_figure(tab: pd.DataFrame, path: Path, title: str) -> Path:
               fontsize=9)
     ax.grid(axis="y", color="#dddddd", linewidth=0.6)
     ax.set_axisbelow(True)
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
-def write_esf_report(store_path: str | Path, out_dir: str | Path) -> Path:
-    """Write ``report.html``, ``report.md`` and ``figures/`` for an esf-grasp-sets store.
+def esf_success_ratios_section(ctx: ReportContext) -> list[Block]:
+    """Section ``esf-success-ratios``, from the rows of the completed ``esf-grasp`` trials.
 
     Raises
     ------
     AnalysisError
-        The store holds no session or no completed esf-grasp trial.
+        No completed ``esf-grasp`` row with an object and a result.
     """
-    out = Path(out_dir)
-    with StoreReader(store_path) as reader:
-        sessions, trials, attempts = study_tables(reader, store_path)
-        if len(trials) and {"success", "condition", "object"} <= set(trials.columns):
-            # the esf-grasp rows only: this protocol, a grasp's condition and its result
-            trials = trials[(trials["protocol"] == PROTOCOL_ID)
-                            & trials["condition"].isin(CONDITIONS)
-                            & trials["object"].notna() & trials["success"].notna()].copy()
-        else:
-            trials = trials.iloc[0:0]
-        if trials.empty:
-            raise AnalysisError(f"store {str(store_path)!r} has no completed esf-grasp trials")
-        pairs = amputee_subjects(reader)
+    trials = ctx.kind_rows(_KIND)
+    if len(trials) and {"success", "condition", "object"} <= set(trials.columns):
+        trials = trials[trials["condition"].notna() & trials["object"].notna()
+                        & trials["success"].notna()]
+    else:
+        trials = trials.iloc[0:0]
+    if trials.empty:
+        raise AnalysisError(f"store {str(ctx.store_path)!r} has no completed {_KIND!r} trials "
+                            "for the report section 'esf-success-ratios'")
+    pairs = amputee_subjects(ctx.reader)
     amp_rows = [(se, su) in pairs for se, su in zip(trials["session"], trials["subject"])]
-    if trials["session"].nunique() > 1:          # several runs in one store: keep them apart
-        trials = trials.assign(subject=trials["session"] + "/" + trials["subject"])
+    trials = ctx.label_subjects(trials)
     amputees = set(trials.loc[amp_rows, "subject"])
-    figs = out / "figures"
-    figs.mkdir(parents=True, exist_ok=True)
-    blocks: list[Block] = [heading(1, "Report: ESF grasp sets with the HIT/DLR Prosthetic "
-                                      "Hand II")]
-    blocks += header_blocks(sessions, trials, attempts)
-    blocks += [heading(2, "Grasps and how they are counted"), paragraph(
+    conditions = _conditions(trials)
+    blocks: list[Block] = [heading(2, "Grasps and how they are counted"), paragraph(
         "One trial is one grasp of one object: preshape by the object's grasp type, close by "
         "flexor contraction, lift and hold. A grasp succeeds when the object is lifted with no "
         "slip; a slip (or no contact) is a failure, and the subject's next try is the next "
@@ -209,16 +218,20 @@ def write_esf_report(store_path: str | Path, out_dir: str | Path) -> Path:
             blocks += [heading(2, label), paragraph("No subject of this group in the store.")]
             continue
         who = ", ".join(sorted(part["subject"].unique()))
-        tab = success_table(part)
+        tab = success_table(part, conditions)
+        shown = _present(tab, conditions)
         blocks += [heading(2, f"{label}: success ratio per object ({fig_no})"),
-                   _table_block(tab, f"Success ratio per object and condition, {label.lower()} "
-                                     f"({who}); % (successes/grasps)")]
-        _bar_figure(tab, figs / fname, f"{fig_no}: grasp success, {label.lower()}")
+                   _table_block(tab, conditions, f"Success ratio per object and condition, "
+                                f"{label.lower()} ({who}); % (successes/grasps)")]
+        _bar_figure(tab, conditions, ctx.fig_dir / fname,
+                    f"{fig_no}: grasp success, {label.lower()}")
         blocks.append(Block("figure", src=f"figures/{fname}", alt=f"{fig_no} {label}",
-                            text=f"{fig_no}: success ratio per object, NESF / WESF / WVM, "
+                            text=f"{fig_no}: success ratio per object, {' / '.join(shown)}, "
                                  f"{label.lower()}."))
-        group_sentences = [paired_sentence(tab, "WESF", "NESF", label)]
-        if tab["WVM_grasps"].sum() > 0:
+        group_sentences = []
+        if "WESF" in conditions and "NESF" in conditions:
+            group_sentences.append(paired_sentence(tab, "WESF", "NESF", label))
+        if "WESF" in conditions and "WVM" in conditions and tab["WVM_grasps"].sum() > 0:
             group_sentences.append(paired_sentence(tab, "WESF", "WVM", label))
         blocks += [paragraph(s) for s in group_sentences]
         sentences += group_sentences
@@ -226,16 +239,15 @@ def write_esf_report(store_path: str | Path, out_dir: str | Path) -> Path:
     for sub in sorted(trials["subject"].unique()):
         g = trials[trials["subject"] == sub]
         row = [sub, "amputee" if sub in amputees else "healthy"]
-        for c in CONDITIONS:
+        for c in conditions:
             s = g.loc[g["condition"] == c, "success"].astype(int)
             row.append(_cell(int(s.sum()), len(s)))
         per_subject.append(row)
     blocks += [heading(2, "Success ratio per subject"),
                Block("table", text="All objects pooled, per subject",
-                     header=["subject", "group", *CONDITIONS], rows=per_subject),
+                     header=["subject", "group", *conditions], rows=per_subject),
                heading(2, "Summary")]
     blocks += [paragraph(s) for s in sentences]
-    (out / "report.md").write_text(render_md(blocks))
-    path = out / "report.html"
-    path.write_text(render_html(blocks, f"handlab report: {PROTOCOL_ID}"))
-    return path
+    if not sentences:
+        blocks.append(paragraph("No two conditions to compare (WESF with NESF or WVM)."))
+    return blocks

@@ -1,15 +1,15 @@
-"""Report of the smart-glove gesture study (paper 003).
+"""Report sections of gesture recognition (trial kinds ``gesture-calibration`` and ``gesture``).
 
-Sections: the ELM training recordings (training and testing accuracy per user), the paper's
-Table I layout (recognition accuracy per user per gesture, and overall) with the per-sample
-accuracy over the hold windows beside it, the confusion matrix (table and figure), and the
+Section ``gesture-accuracy``: the methods, the ELM training recordings (training and testing
+accuracy per user), the paper's Table I layout (recognition accuracy per user per gesture, and
+overall) with the per-sample accuracy over the hold windows beside it, the paper's values for
+comparison, and the confusion matrix (table and figure). Section ``gripper-commands``: the
 gripper command log (what the recognised gestures asked the gripper to do, what was sent and
 what the rate limit held back).
 
-Only ``gesture-elm`` sessions are reported. When a store holds several of them, a subject is
-``<session>/<subject>`` throughout, so that runs with the same subject ids stay apart; the
-gesture list and the methods come from the first ``gesture-elm`` session, and every other one
-must use the same gestures.
+The gestures are the protocol's ``[gesture] gestures`` (their labels are their positions), then
+any other gesture of the data. When a store holds several sessions, a subject is
+``<session>/<subject>`` throughout, so that runs with the same subject ids stay apart.
 """
 
 from __future__ import annotations
@@ -21,15 +21,14 @@ import numpy as np
 import pandas as pd
 
 from handlab.analysis.errors import AnalysisError
-from handlab.analysis.render import Block, heading, paragraph, render_html, render_md
-from handlab.analysis.report_cursor import header_blocks
-from handlab.analysis.store_io import session_protocol, study_tables
+from handlab.analysis.render import Block, heading, paragraph
+from handlab.analysis.sections import ReportContext
 from handlab.sessions.store import StoreReader
 
-__all__ = ["write_gesture_report", "PROTOCOL_ID", "accuracy_table", "confusion_matrix",
-           "gripper_log", "PAPER_TABLE_I"]
+__all__ = ["gesture_accuracy_section", "gripper_commands_section", "accuracy_table",
+           "confusion_matrix", "gripper_log", "PAPER_TABLE_I"]
 
-PROTOCOL_ID = "gesture-elm"
+_KIND = "gesture"
 #: Paper 003, Table I: recognition accuracy (%) per user (rows) and gesture.
 PAPER_TABLE_I = {"relaxed": (69.17, 52.62, 72.92), "fist": (91.33, 100.0, 100.0),
                  "pinch": (100.0, 100.0, 100.0)}
@@ -39,8 +38,13 @@ def _pct(x: float) -> str:
     return "-" if x is None or not np.isfinite(x) else f"{100 * x:.2f} %"
 
 
-def _gestures(proto: dict[str, Any]) -> list[str]:
-    return list(proto.get("gesture", {}).get("gestures", ["relaxed", "fist", "pinch"]))
+def _gestures(ctx: ReportContext, trials: pd.DataFrame) -> list[str]:
+    """The gesture names by label: the protocol's ``[gesture] gestures``, else the ``gesture``
+    factor levels, then any other gesture of the data in first-seen order."""
+    named = [str(g) for g in ctx.protocol.get("gesture", {}).get("gestures", [])] or [
+        str(g) for g in ctx.factor_levels(_KIND, "gesture")]
+    return named + [g for g in dict.fromkeys(trials["gesture"].dropna().astype(str))
+                    if g not in named]
 
 
 def _subject_key(several: bool) -> Any:
@@ -182,7 +186,7 @@ def _training_table(reader: StoreReader, sessions: set[str], several: bool) -> p
 def _methods(proto: dict[str, Any], gestures: list[str], trials: pd.DataFrame) -> Block:
     g = proto.get("gesture", {})
     trial = next((t for b in proto.get("blocks", []) for t in b.get("trials", [])
-                  if t.get("kind") == "gesture"), {})
+                  if t.get("kind") == _KIND), {})
     commands = g.get("commands", {})
     mapping = ", ".join(f"{k} -> {v}" for k, v in commands.items())
     counts = trials.groupby(["subject", "gesture"]).size()
@@ -210,108 +214,115 @@ def _methods(proto: dict[str, Any], gestures: list[str], trials: pd.DataFrame) -
         "sends release.")
 
 
-def write_gesture_report(store_path: str | Path, out_dir: str | Path) -> Path:
-    """Write ``report.html``, ``report.md`` and ``figures/`` for a gesture-elm store.
+def _gesture_rows(ctx: ReportContext) -> pd.DataFrame:
+    """The rows of the completed ``gesture`` trials that have a prediction, subjects labelled
+    ``session/subject`` when the store holds several sessions."""
+    trials = ctx.kind_rows(_KIND)
+    if len(trials) and "predicted" in trials:
+        trials = trials[trials["predicted"].notna()]
+    if trials.empty or "predicted" not in trials:
+        raise AnalysisError(f"store {str(ctx.store_path)!r} has no completed {_KIND!r} trial "
+                            "with a prediction for the gesture report sections")
+    return ctx.label_subjects(trials)
+
+
+def gesture_accuracy_section(ctx: ReportContext) -> list[Block]:
+    """Section ``gesture-accuracy``: methods, the ELM training and testing accuracy per user
+    (``gesture-calibration`` summaries), Table I (trial and sample accuracy per user and
+    gesture), the least accurate gesture and the confusion matrix (table and figure), from the
+    completed ``gesture`` trials.
 
     Raises
     ------
     AnalysisError
-        The store holds no session or no completed gesture trial.
+        No completed ``gesture`` row with a prediction.
     """
-    out = Path(out_dir)
-    with StoreReader(store_path) as reader:
-        sessions, trials, attempts = study_tables(reader, store_path)
-        sessions = [s for s in sessions if s["protocol_id"] == PROTOCOL_ID]
-        names = {s["name"] for s in sessions}
-        if len(trials) and "predicted" in trials:
-            trials = trials[(trials["protocol"] == PROTOCOL_ID) & trials["session"].isin(names)
-                            & trials["predicted"].notna()]
-        if not sessions or trials.empty or "predicted" not in trials:
-            raise AnalysisError(f"store {str(store_path)!r} has no completed gesture trials "
-                                f"of a {PROTOCOL_ID!r} session")
-        several = trials["session"].nunique() > 1
-        if several:                         # several runs in one store: keep them apart
-            trials = trials.assign(subject=trials["session"] + "/" + trials["subject"])
-        attempts = attempts[attempts["session"].isin(names)]
-        proto = session_protocol(reader, sessions[0]["name"])
-        gestures = _gestures(proto)
-        for other in sessions[1:]:
-            theirs = _gestures(session_protocol(reader, other["name"]))
-            if theirs != gestures:
-                raise AnalysisError(f"store {str(store_path)!r}: session {other['name']!r} has "
-                                    f"gestures {theirs}, session {sessions[0]['name']!r} has "
-                                    f"{gestures}; expected the same gestures in every "
-                                    f"{PROTOCOL_ID!r} session of one report")
-        figs = out / "figures"
-        figs.mkdir(parents=True, exist_ok=True)
-        blocks: list[Block] = [heading(1, "Report: smart-glove gesture recognition with an "
-                                          "ELM")]
-        blocks += header_blocks(sessions, trials, attempts)
-        planned = sum(1 for s in sessions if s["name"] in set(trials["session"])
-                      for e in s["plan"] if e["kind"] == "gesture")
-        blocks.append(paragraph(f"Gesture trials: {planned} planned, {len(trials)} with a "
-                                "result row."))
-        blocks += [heading(2, "Methods"), _methods(proto, gestures, trials)]
-        train = _training_table(reader, set(trials["session"]), several)
-        blocks += [heading(2, "ELM training"), paragraph(
-            "Each user's labelled training recording; the ELM is fitted on the training "
-            "repetitions and the testing accuracy is on the samples of the held-out "
-            "repetitions, whole holds of every gesture that the fit never saw (paper 003: "
-            "nearly 94 % at best).")]
-        if len(train):
-            blocks.append(_table(train, "Training and testing accuracy per user"))
-        blocks += [heading(2, "Gesture recognition"), paragraph(
-            "Two tables: the trial accuracy in the layout of Table I (one decision per "
-            "trial) and, next to it, the sample accuracy, the measure comparable with the "
-            "paper's Table I (see Methods)."),
-                   _table(accuracy_table(trials, gestures),
-                          "Table I: gesture recognition results (trial accuracy, majority vote "
-                          "over the hold window)"),
-                   _table(accuracy_table(trials, gestures, "sample_accuracy"),
-                          "Sample accuracy (comparable with the paper's Table I): share of "
-                          "hold-window samples classified correctly")]
+    reader, figs = ctx.reader, ctx.fig_dir
+    trials = _gesture_rows(ctx)
+    several = ctx.several_sessions
+    sessions = ctx.sessions
+    proto = ctx.protocol
+    gestures = _gestures(ctx, trials)
+    planned = sum(1 for s in sessions if s["name"] in set(trials["session"])
+                  for e in s["plan"] if e["kind"] == _KIND)
+    blocks: list[Block] = [heading(2, "Methods"),
+                           paragraph(f"Gesture trials: {planned} planned, {len(trials)} with a "
+                                     "result row."),
+                           _methods(proto, gestures, trials)]
+    train = _training_table(reader, set(trials["session"]), several)
+    blocks += [heading(2, "ELM training"), paragraph(
+        "Each user's labelled training recording; the ELM is fitted on the training "
+        "repetitions and the testing accuracy is on the samples of the held-out "
+        "repetitions, whole holds of every gesture that the fit never saw (paper 003: "
+        "nearly 94 % at best).")]
+    if len(train):
+        blocks.append(_table(train, "Training and testing accuracy per user"))
+    blocks += [heading(2, "Gesture recognition"), paragraph(
+        "Two tables: the trial accuracy in the layout of Table I (one decision per "
+        "trial) and, next to it, the sample accuracy, the measure comparable with the "
+        "paper's Table I (see Methods)."),
+               _table(accuracy_table(trials, gestures),
+                      "Table I: gesture recognition results (trial accuracy, majority vote "
+                      "over the hold window)"),
+               _table(accuracy_table(trials, gestures, "sample_accuracy"),
+                      "Sample accuracy (comparable with the paper's Table I): share of "
+                      "hold-window samples classified correctly")]
+    if any(g in PAPER_TABLE_I for g in gestures):
         paper = pd.DataFrame([{"user": f"USER {k + 1}", **{
-            f"{g.upper()} - {i}": f"{PAPER_TABLE_I[g][k]:.2f} %" for i, g in enumerate(gestures)
-            if g in PAPER_TABLE_I}} for k in range(3)])
-        blocks.append(_table(paper, "Paper 003, Table I, for comparison"))
-        acc = trials.groupby("gesture")["correct"].mean()
-        sacc = trials.groupby("gesture")["sample_accuracy"].mean()
-        worst = min(gestures, key=lambda g: acc.get(g, np.inf))
-        sworst = min(gestures, key=lambda g: sacc.get(g, np.inf))
-        blocks.append(paragraph(f"Least accurate gesture over all users: {worst} "
-                                f"({_pct(acc.get(worst, float('nan')))} of trials); by sample "
-                                f"accuracy: {sworst} "
-                                f"({_pct(sacc.get(sworst, float('nan')))} of samples)."))
-        cm = confusion_matrix(trials, gestures)
-        cm_rows = []
-        for g in gestures:
-            n = int(cm.loc[g].sum())
-            cm_rows.append([g] + [f"{int(cm.loc[g, p])} ({_pct(cm.loc[g, p] / n) if n else '-'})"
-                                  for p in gestures] + [str(n)])
-        blocks += [heading(2, "Confusion matrix"),
-                   Block("table", text="Trials by prompted (rows) and recognised (columns) "
-                         "gesture, all users (row %)", header=["prompted"] + gestures + ["n"],
-                         rows=cm_rows)]
-        _confusion_figure(trials, gestures, figs / "confusion_matrix.png")
-        blocks.append(Block("figure", src="figures/confusion_matrix.png",
-                            alt="confusion matrices", text="Confusion matrices: all users and "
-                            "each user (count and row %)."))
-        log = gripper_log(reader, set(trials["session"]), several)
-        blocks.append(heading(2, "Gripper commands"))
-        if log.empty:
-            blocks.append(paragraph("No gripper command was asked for."))
-        else:
-            summary = (log.groupby(["recognised", "command", "status"]).size()
-                       .rename("count").reset_index())
-            blocks.append(paragraph(
-                f"{len(log)} commands asked for, {int((log['status'] == 'sent').sum())} sent, "
-                f"{int((log['status'] == 'rate-limited').sum())} held back by the rate limit; "
-                f"by command: " + ", ".join(f"{c} {n}" for c, n in
-                                            log["command"].value_counts().items()) + "."))
-            blocks.append(_table(summary, "Gripper commands by recognised gesture"))
-            blocks.append(_table(log.head(12).assign(t_s=lambda d: d["t_s"].map("{:.2f}".format)),
-                                 "The first commands of the log (session time, s)"))
-        (out / "report.md").write_text(render_md(blocks), encoding="utf-8")
-        path = out / "report.html"
-        path.write_text(render_html(blocks, "handlab report: gesture-elm"), encoding="utf-8")
-    return path
+            f"{g.upper()} - {i}": f"{PAPER_TABLE_I[g][k]:.2f} %"
+            for i, g in enumerate(gestures) if g in PAPER_TABLE_I}} for k in range(3)])
+        blocks.append(_table(paper, "Paper 003, Table I, for comparison (its gestures only)"))
+    acc = trials.groupby("gesture")["correct"].mean()
+    sacc = trials.groupby("gesture")["sample_accuracy"].mean()
+    worst = min(gestures, key=lambda g: acc.get(g, np.inf))
+    sworst = min(gestures, key=lambda g: sacc.get(g, np.inf))
+    blocks.append(paragraph(f"Least accurate gesture over all users: {worst} "
+                            f"({_pct(acc.get(worst, float('nan')))} of trials); by sample "
+                            f"accuracy: {sworst} "
+                            f"({_pct(sacc.get(sworst, float('nan')))} of samples)."))
+    cm = confusion_matrix(trials, gestures)
+    cm_rows = []
+    for g in gestures:
+        n = int(cm.loc[g].sum())
+        cm_rows.append([g] + [f"{int(cm.loc[g, p])} ({_pct(cm.loc[g, p] / n) if n else '-'})"
+                              for p in gestures] + [str(n)])
+    blocks += [heading(2, "Confusion matrix"),
+               Block("table", text="Trials by prompted (rows) and recognised (columns) "
+                     "gesture, all users (row %)", header=["prompted"] + gestures + ["n"],
+                     rows=cm_rows)]
+    _confusion_figure(trials, gestures, figs / "confusion_matrix.png")
+    blocks.append(Block("figure", src="figures/confusion_matrix.png",
+                        alt="confusion matrices", text="Confusion matrices: all users and "
+                        "each user (count and row %)."))
+    return blocks
+
+
+def gripper_commands_section(ctx: ReportContext) -> list[Block]:
+    """Section ``gripper-commands``: what the recognised gestures asked the gripper to do,
+    what was sent and what the rate limit held back (the ``gripper`` events of the completed
+    ``gesture`` trials).
+
+    Raises
+    ------
+    AnalysisError
+        No completed ``gesture`` row with a prediction.
+    """
+    trials = _gesture_rows(ctx)
+    reader, several = ctx.reader, ctx.several_sessions
+    blocks: list[Block] = []
+    log = gripper_log(reader, set(trials["session"]), several)
+    blocks.append(heading(2, "Gripper commands"))
+    if log.empty:
+        blocks.append(paragraph("No gripper command was asked for."))
+    else:
+        summary = (log.groupby(["recognised", "command", "status"]).size()
+                   .rename("count").reset_index())
+        blocks.append(paragraph(
+            f"{len(log)} commands asked for, {int((log['status'] == 'sent').sum())} sent, "
+            f"{int((log['status'] == 'rate-limited').sum())} held back by the rate limit; "
+            f"by command: " + ", ".join(f"{c} {n}" for c, n in
+                                        log["command"].value_counts().items()) + "."))
+        blocks.append(_table(summary, "Gripper commands by recognised gesture"))
+        blocks.append(_table(log.head(12).assign(t_s=lambda d: d["t_s"].map("{:.2f}".format)),
+                             "The first commands of the log (session time, s)"))
+    return blocks

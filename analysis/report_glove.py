@@ -1,10 +1,12 @@
-"""Report of the assist-as-needed glove study (paper 000).
+"""Report section of the assist-as-needed glove (trial kinds ``estimator-calibration``,
+``grasp-estimate``, ``reference-force`` and ``aan-grasp``).
 
-Sections: the estimator calibration (hold-out MSE of the RBF and BP networks), the paper's
-Table 2 layout (MSE of RBF and BP per object, over subjects), the inter-session verification
-(F_EMG next to F_FSR on the wood block and the screwdriver; the paper's Fig. 6), the reference
-forces, and the AAN trials (F_FSR, F_EMG, F_ref and the per-finger assistive force; the
-paper's Fig. 9) with the share of the reference force the glove supplied.
+Section ``aan-grasp``: the estimator calibration (hold-out MSE of the RBF and BP networks),
+the paper's Table 2 layout (MSE of RBF and BP per object of the ``comparison`` phase, over
+subjects), the inter-session verification (F_EMG next to F_FSR per object of the
+``verification`` phase; the paper's Fig. 6), the reference forces, and the AAN trials (F_FSR,
+F_EMG, F_ref and the per-finger assistive force; the paper's Fig. 9) with the share of the
+reference force the glove supplied. Objects are those of the data, in first-seen order.
 """
 
 from __future__ import annotations
@@ -14,14 +16,13 @@ from pathlib import Path
 import pandas as pd
 
 from handlab.analysis.errors import AnalysisError
-from handlab.analysis.render import Block, heading, paragraph, render_html, render_md
-from handlab.analysis.report_cursor import header_blocks
-from handlab.analysis.store_io import study_tables
+from handlab.analysis.render import Block, heading, paragraph
+from handlab.analysis.sections import ReportContext
 from handlab.sessions.store import StoreReader
 
-__all__ = ["write_glove_report", "PROTOCOL_ID", "mse_table"]
+__all__ = ["aan_grasp_section", "mse_table"]
 
-PROTOCOL_ID = "aan-grasp"
+_KINDS = ("estimator-calibration", "grasp-estimate", "reference-force", "aan-grasp")
 
 
 def _ms(v: pd.Series, d: int = 3) -> str:
@@ -88,68 +89,83 @@ def _traces_figure(reader: StoreReader, kind: str, path: Path, title: str) -> Pa
     return path
 
 
-def write_glove_report(store_path: str | Path, out_dir: str | Path) -> Path:
-    """Write ``report.html``, ``report.md`` and ``figures/`` for an aan-grasp store."""
-    out = Path(out_dir)
-    with StoreReader(store_path) as reader:
-        sessions, trials, attempts = study_tables(reader, store_path)
-        if trials.empty:
-            raise AnalysisError(f"store {str(store_path)!r} has no completed glove trials")
-        figs = out / "figures"
-        figs.mkdir(parents=True, exist_ok=True)
-        blocks: list[Block] = [heading(1, "Report: assist-as-needed grasping with a soft "
-                                          "robotic glove")]
-        blocks += header_blocks(sessions, trials, attempts)
-        cal = trials[trials["phase"] == "calibration"]
-        blocks += [heading(2, "Estimator calibration"), paragraph(
-            "EMG RMS over 100 samples paired with F_FSR = F_thumb + F_index + F_middle at the FSR "
-            "rate (2 Hz); the first 900 pairs train the networks, the next 100 (recorded after "
-            "them) are the hold-out. RBF: 60 Gaussian nodes, every parameter trained by "
-            "gradient descent, centres initialised by k-means; BP: hidden layers of 50 and 10 "
-            "nodes, linear output."),
-            _table(pd.DataFrame([{"subject": r.subject, "object": r.object,
-                                  "RBF hold-out MSE (N²)": f"{r.mse_rbf_n2:.3f}",
-                                  "BP hold-out MSE (N²)": f"{r.mse_bp_n2:.3f}"}
-                                 for r in cal.itertuples()]), "Hold-out MSE per subject")]
-        blocks += [heading(2, "Estimator comparison"),
-                   _table(mse_table(trials, "comparison"),
-                          "Table 2: MSE of the RBF and BP networks per object (online, "
-                          "against F_FSR; mean ± SD over subjects)")]
-        blocks += [heading(2, "Inter-session verification"),
-                   _table(mse_table(trials, "verification"),
-                          "F_EMG against F_FSR while grasping; where the FSR contact is poor "
-                          "(screwdriver) F_FSR stays far below F_EMG")]
-        if _traces_figure(reader, "grasp-estimate", figs / "online_estimation.png",
-                          "Online estimation: F_EMG and F_FSR (first subject)"):
-            blocks.append(Block("figure", src="figures/online_estimation.png",
-                                alt="online estimation", text="Fig. 6: online estimation, "
-                                "F_EMG of both networks next to F_FSR."))
-        ref = trials[trials["phase"] == "reference"]
-        blocks += [heading(2, "Reference force"), _table(pd.DataFrame([
-            {"subject": r.subject, "object": r.object, "F_ref (N)": f"{r.f_ref_n:.2f}",
-             "measured by": r.source, "F_FSR (N)": f"{r.mean_f_fsr_n:.2f}",
-             "F_EMG (N)": f"{r.mean_f_emg_n:.2f}"} for r in ref.itertuples()]),
-            "Reference force per object (by FSR, or by EMG where the FSR contact is poor)")]
-        aan = trials[trials["phase"] == "aan"]
-        blocks += [heading(2, "Assist-as-needed trials"), paragraph(
-            "F_assist = F_ref - F_EMG, clipped to [0, glove maximum] and split palmar (thumb "
-            "1/2, index 1/4, middle 1/4) or pincer. The share is the mean assistive force over "
-            "the trial (after the first 3 s) divided by F_ref."),
-            _table(pd.DataFrame([{"subject": r.subject, "object": r.object, "grasp": r.grasp,
-                                  "F_ref (N)": f"{r.f_ref_n:.2f}",
-                                  "mean F_EMG (N)": f"{r.mean_f_emg_n:.2f}",
-                                  "mean F_assist (N)": f"{r.mean_assist_n:.2f}",
-                                  "share by the glove": f"{100 * r.assist_share:.1f} %"}
-                                 for r in aan.itertuples()]), "AAN trials")]
-        if len(aan):
-            blocks.append(paragraph(
-                "Share of the reference force supplied by the glove, over all AAN trials: "
-                f"{_ms(aan['assist_share'] * 100, 1)} %."))
-        if _traces_figure(reader, "aan-grasp", figs / "aan_traces.png",
-                          "AAN trials: F_FSR, F_EMG, F_ref and the assistive force per finger"):
-            blocks.append(Block("figure", src="figures/aan_traces.png", alt="AAN traces",
-                                text="Fig. 9: AAN control, first subject."))
-        (out / "report.md").write_text(render_md(blocks))
-        path = out / "report.html"
-        path.write_text(render_html(blocks, "handlab report: aan-grasp"))
-    return path
+def _calibration_text(ctx: ReportContext) -> str:
+    est = ctx.protocol.get("estimator", {})
+    cal = [t for _b, t in ctx.trial_specs("estimator-calibration")]
+    n_train = " / ".join(dict.fromkeys(str(t.get("n_train", 900)) for t in cal)) or "?"
+    n_hold = " / ".join(dict.fromkeys(str(t.get("n_holdout", 100)) for t in cal)) or "?"
+    hidden = [str(n) for n in est.get("bp_hidden", [50, 10])]
+    layers = (f"a hidden layer of {hidden[0]} nodes" if len(hidden) == 1 else
+              f"hidden layers of {', '.join(hidden[:-1])} and {hidden[-1]} nodes")
+    rates = [r["fsr_rate_hz"] for r in ctx.protocol.get("roles", {}).values()
+             if isinstance(r, dict) and isinstance(r.get("fsr_rate_hz"), int | float)]
+    rate = f" ({' / '.join(f'{x:g}' for x in dict.fromkeys(rates))} Hz)" if rates else ""
+    return (f"EMG RMS over {est.get('rms_window_samples', 100)} samples paired with F_FSR = "
+            f"F_thumb + F_index + F_middle at the FSR rate{rate}; the first "
+            f"{n_train} pairs train the networks, the next {n_hold} (recorded after them) are "
+            f"the hold-out. RBF: {est.get('rbf_centers', 60)} Gaussian nodes, every parameter "
+            f"trained by gradient descent, centres initialised by k-means; BP: {layers}, "
+            "linear output.")
+
+
+def aan_grasp_section(ctx: ReportContext) -> list[Block]:
+    """Section ``aan-grasp``: estimator calibration (hold-out MSE), comparison (Table 2),
+    inter-session verification, reference forces and the assist-as-needed trials, from the
+    rows and streams of the completed glove trials.
+
+    Raises
+    ------
+    AnalysisError
+        No completed row of the glove kinds.
+    """
+    reader, figs = ctx.reader, ctx.fig_dir
+    trials = ctx.label_subjects(ctx.kind_rows(*_KINDS))
+    if trials.empty:
+        raise AnalysisError(f"store {str(ctx.store_path)!r} has no completed glove trials "
+                            f"({', '.join(_KINDS)}) for the report section 'glove-assistance'")
+    cal = trials[trials["phase"] == "calibration"]
+    blocks: list[Block] = [
+        heading(2, "Estimator calibration"), paragraph(_calibration_text(ctx)),
+        _table(pd.DataFrame([{"subject": r.subject, "object": r.object,
+                              "RBF hold-out MSE (N²)": f"{r.mse_rbf_n2:.3f}",
+                              "BP hold-out MSE (N²)": f"{r.mse_bp_n2:.3f}"}
+                             for r in cal.itertuples()]), "Hold-out MSE per subject")]
+    blocks += [heading(2, "Estimator comparison"),
+               _table(mse_table(trials, "comparison"),
+                      "Table 2: MSE of the RBF and BP networks per object (online, "
+                      "against F_FSR; mean ± SD over subjects)")]
+    blocks += [heading(2, "Inter-session verification"),
+               _table(mse_table(trials, "verification"),
+                      "F_EMG against F_FSR while grasping; where the FSR contact is poor, "
+                      "F_FSR stays far below F_EMG")]
+    if _traces_figure(reader, "grasp-estimate", figs / "online_estimation.png",
+                      "Online estimation: F_EMG and F_FSR (first subject)"):
+        blocks.append(Block("figure", src="figures/online_estimation.png",
+                            alt="online estimation", text="Fig. 6: online estimation, "
+                            "F_EMG of both networks next to F_FSR."))
+    ref = trials[trials["phase"] == "reference"]
+    blocks += [heading(2, "Reference force"), _table(pd.DataFrame([
+        {"subject": r.subject, "object": r.object, "F_ref (N)": f"{r.f_ref_n:.2f}",
+         "measured by": r.source, "F_FSR (N)": f"{r.mean_f_fsr_n:.2f}",
+         "F_EMG (N)": f"{r.mean_f_emg_n:.2f}"} for r in ref.itertuples()]),
+        "Reference force per object (by FSR, or by EMG where the FSR contact is poor)")]
+    aan = trials[trials["phase"] == "aan"]
+    blocks += [heading(2, "Assist-as-needed trials"), paragraph(
+        "F_assist = F_ref - F_EMG, clipped to [0, glove maximum] and split palmar (thumb "
+        "1/2, index 1/4, middle 1/4) or pincer. The share is the mean assistive force over "
+        "the trial (after the first 3 s) divided by F_ref."),
+        _table(pd.DataFrame([{"subject": r.subject, "object": r.object, "grasp": r.grasp,
+                              "F_ref (N)": f"{r.f_ref_n:.2f}",
+                              "mean F_EMG (N)": f"{r.mean_f_emg_n:.2f}",
+                              "mean F_assist (N)": f"{r.mean_assist_n:.2f}",
+                              "share by the glove": f"{100 * r.assist_share:.1f} %"}
+                             for r in aan.itertuples()]), "AAN trials")]
+    if len(aan):
+        blocks.append(paragraph(
+            "Share of the reference force supplied by the glove, over all AAN trials: "
+            f"{_ms(aan['assist_share'] * 100, 1)} %."))
+    if _traces_figure(reader, "aan-grasp", figs / "aan_traces.png",
+                      "AAN trials: F_FSR, F_EMG, F_ref and the assistive force per finger"):
+        blocks.append(Block("figure", src="figures/aan_traces.png", alt="AAN traces",
+                            text="Fig. 9: AAN control, first subject."))
+    return blocks

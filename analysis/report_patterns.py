@@ -1,45 +1,45 @@
-"""Report of the motion-pattern SVM study (paper 001, sections 4.1 and 4.4).
+"""Report section of motion-pattern recognition with an SVM (trial kind ``motion-pattern-svm``).
 
-Sections: the header, the methods (pattern numbering, data sets, SVM, grid search and its
+Section ``motion-patterns``: the methods (pattern numbering, data sets, SVM, grid search and its
 subsample size, the fitting subsample on which the training rows are measured), per subject
 the paper's Table 6 layout for the recording session ``table6_session`` of the
 ``motion-pattern-svm`` step (default 5, the paper's Table 6 is the 5th session; a subject
 without that session shows its last one, and the caption says so) with rows (I), (II),
-(I,III), (II,III), columns the ten patterns, blank where a data set has no sample of the
+(I,III), (II,III), columns the patterns of the data, blank where a data set has no sample of the
 pattern (as for relaxation in Threshold data), and the transient-data proof rows (I,IV),
 (II,IV) of Fig. 6b below it; the success ratios across sessions (mean over patterns,
 Fig. 6a), the C and gamma chosen by the grid search, and two figures: the learning curve
 (proof ratios over the sessions) and the per-pattern proof ratios of the session shown in
 the tables. ``success_ratios.csv`` next to the report holds every ratio (the
 ``motion-pattern-svm`` rows of the trials table) with the float format of
-:mod:`analysis.export`.
+:mod:`handlab.analysis.export`.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pandas as pd
 
 from handlab.analysis.errors import AnalysisError
 from handlab.analysis.export import TABLE_FLOAT_FORMAT
-from handlab.analysis.render import Block, heading, paragraph, render_html, render_md
-from handlab.analysis.report_cursor import header_blocks
-from handlab.analysis.store_io import PATTERN_COLUMNS, session_protocol, study_tables
-from handlab.protocols.schema import MotionPatternSvmTrial
-from handlab.sessions.store import StoreReader
+from handlab.analysis.render import Block, heading, paragraph
+from handlab.analysis.sections import ReportContext
+from handlab.analysis.store_io import PATTERN_COLUMNS
 
-__all__ = ["write_patterns_report", "PROTOCOL_ID", "TABLE6_ROWS", "table6", "session_means",
-           "table6_session"]
+__all__ = ["motion_patterns_section", "TABLE6_ROWS", "TRANSIENT_ROWS", "table6",
+           "session_means", "table6_session"]
 
-PROTOCOL_ID = "motion-patterns-svm"
 #: Rows of the paper's Table 6, in order.
 TABLE6_ROWS = ("(I)", "(II)", "(I,III)", "(II,III)")
 #: Proof on the Transient data (clustering IV, Fig. 6b).
 TRANSIENT_ROWS = ("(I,IV)", "(II,IV)")
 _KIND = "motion-pattern-svm"
+_CALIBRATION_KIND = "motion-pattern-calibration"
 
 
 def _pct(x: float) -> str:
@@ -174,96 +174,128 @@ def _pattern_figure(trials: pd.DataFrame, shown: dict[str, int], path: Path) -> 
     return path
 
 
-def _methods(search: list[int], fit: list[int | None], cells_i: int, cells_ii: int) -> str:
-    """The methods paragraph; ``search`` and ``fit`` are the distinct ``search_max_samples``
-    and ``fit_max_samples`` of the protocol(s), ``cells_*`` the (pattern, group) cells of the
-    two training clusterings."""
+def _exponents(values: Sequence[int]) -> str:
+    v = sorted(set(values))
+    if len(v) > 1 and v == list(range(v[0], v[-1] + 1)):
+        return f"2^{v[0]}..2^{v[-1]}"
+    return ", ".join(f"2^{x}" for x in v)
+
+
+def _groups(groups: Sequence[int]) -> str:
+    g = sorted(set(groups))
+    if len(g) > 2 and g == list(range(g[0], g[-1] + 1)):
+        return f"{g[0]}-{g[-1]}"
+    return ", ".join(str(x) for x in g)
+
+
+def _one(values: list[Any]) -> str:
+    """Distinct values of the protocol's steps: ``"0.5"`` or ``"0.5 / 0.6"``."""
+    return " / ".join(f"{v:g}" if isinstance(v, float) else str(v)
+                      for v in dict.fromkeys(values))
+
+
+def _methods(specs: list[Any], patterns_i: int, patterns_ii: int,
+             protocol: dict[str, Any]) -> str:
+    """The methods paragraph, from the ``motion-pattern-svm`` step specs of the protocol and
+    the number of patterns of the two training clusterings in the data."""
+    n_train = max(len(spec.train_groups) for spec in specs)
+    cells_i, cells_ii = patterns_i * n_train, patterns_ii * n_train
+
     def per_cell(n: int) -> str:
         return (f"{n} samples, i.e. {n // max(1, cells_i)} per (pattern, group) cell of "
                 f"clustering I ({cells_i} cells) and {n // max(1, cells_ii)} per cell of "
                 f"clustering II ({cells_ii} cells)")
 
+    search = sorted({spec.search_max_samples for spec in specs})
+    fit = sorted({spec.fit_max_samples for spec in specs},
+                 key=lambda n: math.inf if n is None else n)
     search_text = " / ".join(per_cell(n) for n in search)
     fit_text = " / ".join("every training sample" if n is None else
                           f"at most {n} training samples spread evenly over the (pattern, "
                           "group) cells" for n in fit)
+    train = _one([_groups(spec.train_groups) for spec in specs])
+    proof = _one([spec.proof_group for spec in specs])
+    n_groups = max(len(set(spec.train_groups) | {spec.proof_group}) for spec in specs)
+    grid = _one([f"{_exponents(spec.c_exponents)} x {_exponents(spec.gamma_exponents)}"
+                 for spec in specs])
+    record = [float(t.get("record_s", 5.0)) for b in protocol.get("blocks", [])
+              for t in b.get("trials", []) if t.get("kind") == _CALIBRATION_KIND]
+    rate = protocol.get("roles", {}).get("emg", {}).get("rate_hz")
     return (
         "Patterns: state (thumb, index, other three fingers), each 0 relaxed, -1 extended, 1 "
-        "flexed; the ten patterns and their numbers (the paper's Fig. 3 numbering as fixed in "
-        "models/patterns.py) are listed below. Each session records five groups; a group is "
-        "one 5-s recording of every pattern at 100 Hz (relax, contract, hold, relax). "
-        "Threshold data: the span from the first to the last sample in which any channel "
-        "reaches the threshold (0.5 V); Transient data: its first and last L = 25 samples; "
+        "flexed; the patterns and their numbers (the paper's Fig. 3 numbering, as "
+        "handlab.models.patterns fixes it) are listed below. Each session records "
+        f"{n_groups} groups; a group is one {_one(record) or '?'}-s recording of every "
+        f"pattern{f' at {rate:g} Hz' if isinstance(rate, int | float) else ''} (relax, "
+        "contract, hold, relax). Threshold data: the span from the first to the last sample in "
+        "which any channel reaches the threshold "
+        f"({_one([float(spec.threshold_v) for spec in specs])} V); Transient data: its first "
+        f"and last L = {_one([spec.transient_samples for spec in specs])} samples; "
         "Steady data: the Threshold data without them; the relaxation of clustering II is the "
         "Raw data of the relaxation recordings. The SVM (RBF kernel, one-vs-one) classifies "
-        "each sample from its six electrode amplitudes (V). Training: clustering I (Threshold "
-        "data, nine patterns) and II (Steady data, ten patterns) of groups 1-4, C and gamma "
-        "chosen by leave-one-group-out grid search over 2^2..2^8 x 2^-4..2^2 (gamma in V^-2) "
+        "each sample from its electrode amplitudes (V). Training: clustering I (Threshold "
+        f"data, {patterns_i} patterns) and II (Steady data, {patterns_ii} patterns) of groups "
+        f"{train}, C "
+        f"and gamma chosen by leave-one-group-out grid search over {grid} (gamma in V^-2) "
         f"on an even subsample of the training samples, at most {search_text}; the chosen "
         f"SVM is then fitted on {fit_text}. (I) and (II) are the training success ratios on "
-        "exactly the samples the SVM was fitted on. Proof on group 5, never used in the grid "
-        "search or the fit: III its Threshold data, IV its Transient data, every sample. A "
-        "success ratio is the share of a pattern's samples classified as that pattern.")
+        f"exactly the samples the SVM was fitted on. Proof on group {proof}, never used in the "
+        "grid search or the fit: III its Threshold data, IV its Transient data, every sample. "
+        "A success ratio is the share of a pattern's samples classified as that pattern.")
 
 
-def _svm_specs(protocol: dict, session: str) -> list[MotionPatternSvmTrial]:
-    """The ``motion-pattern-svm`` trial specs of a stored protocol, defaults filled in."""
+def _svm_specs(protocol: dict[str, Any]) -> list[Any]:
+    """The ``motion-pattern-svm`` trial specs of a stored protocol, defaults filled in (the
+    trial kind's own spec model)."""
+    from handlab.protocols.kinds import kind_for
+
+    model = kind_for(_KIND).spec_model
     out = []
     for b in protocol.get("blocks", []):
         for i, t in enumerate(b.get("trials", [])):
             if t.get("kind") != _KIND:
                 continue
             try:
-                out.append(MotionPatternSvmTrial.model_validate(t))
+                out.append(model.model_validate(t))
             except ValueError as exc:
-                raise AnalysisError(f"session {session!r}: the stored protocol's block "
-                                    f"{b.get('id')!r} trial {i} is not a valid {_KIND!r} trial "
-                                    f"({exc})") from None
+                raise AnalysisError(f"the stored protocol's block {b.get('id')!r} trial {i} is "
+                                    f"not a valid {_KIND!r} trial ({exc})") from None
     return out
 
 
-def write_patterns_report(store_path: str | Path, out_dir: str | Path) -> Path:
-    """Write ``report.html``, ``report.md``, ``success_ratios.csv`` and ``figures/`` for a
-    motion-patterns-svm store.
+def motion_patterns_section(ctx: ReportContext) -> list[Block]:
+    """Section ``motion-patterns``, from the rows of the completed ``motion-pattern-svm``
+    trials; also writes ``success_ratios.csv`` next to the report.
 
     Raises
     ------
     AnalysisError
-        The store holds no session or no completed motion-pattern-svm trial.
+        No completed ``motion-pattern-svm`` row; the protocol's steps ask for different
+        ``table6_session`` values, or it has no valid ``motion-pattern-svm`` step.
     """
-    out = Path(out_dir)
-    with StoreReader(store_path) as reader:
-        sessions, trials, attempts = study_tables(reader, store_path)
-        svm = _svm_rows(trials[trials["protocol"] == PROTOCOL_ID]) if len(trials) else trials
-        if svm.empty:
-            raise AnalysisError(f"store {str(store_path)!r} has no completed {_KIND!r} trial "
-                                "to report")
-        specs = [spec for name in dict.fromkeys(svm["session"])
-                 for spec in _svm_specs(session_protocol(reader, name), name)]
+    svm = _svm_rows(ctx.kind_rows(_KIND))
+    if svm.empty:
+        raise AnalysisError(f"store {str(ctx.store_path)!r} has no completed {_KIND!r} trial "
+                            "to report in the section 'motion-patterns'")
+    specs = _svm_specs(ctx.protocol)
+    if not specs:
+        raise AnalysisError(f"store {str(ctx.store_path)!r}: the stored protocol has no "
+                            f"{_KIND!r} step, but its sessions recorded {_KIND!r} trials")
     wanted = sorted({spec.table6_session for spec in specs})
     if len(wanted) != 1:
-        raise AnalysisError(f"store {str(store_path)!r}: the {_KIND!r} trials ask for different "
-                            f"table6_session values {wanted}; the report shows one session, so "
-                            "give every trial the same table6_session")
+        raise AnalysisError(f"store {str(ctx.store_path)!r}: the {_KIND!r} trials ask for "
+                            f"different table6_session values {wanted}; the report shows one "
+                            "session, so give every trial the same table6_session")
     wanted_session = wanted[0]
-    if svm["session"].nunique() > 1:          # several runs in one store: keep them apart
-        svm = svm.assign(subject=svm["session"] + "/" + svm["subject"])
-    figs = out / "figures"
-    figs.mkdir(parents=True, exist_ok=True)
+    svm = ctx.label_subjects(svm)
     from handlab.models.patterns import PATTERNS
 
     subjects = list(dict.fromkeys(svm["subject"]))
     chosen_sessions = {s: table6_session(svm, s, wanted_session) for s in subjects}
     shown = {s: k for s, (k, _) in chosen_sessions.items()}
-    cells = {c: len(set(svm[svm["training"] == c]["pattern"])) for c in ("I", "II")}
-    n_train = max(len(spec.train_groups) for spec in specs)
-    methods = _methods(sorted({spec.search_max_samples for spec in specs}),
-                       sorted({spec.fit_max_samples for spec in specs},
-                              key=lambda n: math.inf if n is None else n),
-                       cells["I"] * n_train, cells["II"] * n_train)
-    blocks: list[Block] = [heading(1, "Report: hand motion-pattern recognition with an SVM")]
-    blocks += header_blocks(sessions, svm, attempts)
-    blocks += [heading(2, "Methods"), paragraph(methods)]
+    patterns = {c: len(set(svm[svm["training"] == c]["pattern"])) for c in ("I", "II")}
+    methods = _methods(specs, patterns["I"], patterns["II"], ctx.protocol)
+    blocks: list[Block] = [heading(2, "Methods"), paragraph(methods)]
     pats = sorted(svm["pattern"].unique())
     blocks.append(Block("table", text="The patterns (state: thumb, index, other three)",
                         header=["pattern"] + [str(p) for p in pats],
@@ -301,18 +333,15 @@ def write_patterns_report(store_path: str | Path, out_dir: str | Path) -> Path:
                         rows=[[r.subject, str(r.session_index), r.training,
                                f"2^{math.log2(r.C):g}", f"2^{math.log2(r.gamma):g}",
                                f"{100 * r.cv_accuracy:.2f}"] for r in chosen.itertuples()]))
-    _learning_figure(means, figs / "learning_curve.png")
+    _learning_figure(means, ctx.fig_dir / "learning_curve.png")
     blocks.append(Block("figure", src="figures/learning_curve.png", alt="learning curve",
                         text="Fig. 6a: training and proof success ratios over the sessions "
                         "(mean over patterns)."))
-    _pattern_figure(svm, shown, figs / "proof_by_pattern.png")
+    _pattern_figure(svm, shown, ctx.fig_dir / "proof_by_pattern.png")
     blocks.append(Block("figure", src="figures/proof_by_pattern.png", alt="proof by pattern",
                         text="Proof success ratio (I,III) per pattern, the session of each "
                         "subject shown in the Table 6 layout above."))
     cols = ["subject"] + PATTERN_COLUMNS
-    svm[cols].to_csv(out / "success_ratios.csv", index=False, float_format=TABLE_FLOAT_FORMAT,
-                     na_rep="", lineterminator="\n")
-    (out / "report.md").write_text(render_md(blocks))
-    path = out / "report.html"
-    path.write_text(render_html(blocks, f"handlab report: {PROTOCOL_ID}"))
-    return path
+    svm[cols].to_csv(ctx.out_dir / "success_ratios.csv", index=False,
+                     float_format=TABLE_FLOAT_FORMAT, na_rep="", lineterminator="\n")
+    return blocks

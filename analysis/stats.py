@@ -3,8 +3,8 @@
 The ANOVA follows the multivariate formulation that R's ``car::Anova`` uses for its univariate
 repeated-measures table: the per-subject cell means are projected on orthonormal contrasts of
 each effect, and the F test, the Greenhouse-Geisser and Huynh-Feldt epsilons and Mauchly's test
-are computed from the projected data. Reference values from R are kept in
-``tests/data/stats_reference/``.
+are computed from the projected data. The results are checked against values that R's
+``car::Anova`` produced on the same data.
 """
 
 from __future__ import annotations
@@ -16,6 +16,8 @@ import numpy as np
 import pandas as pd
 from scipy import stats
 
+from handlab.analysis.errors import AnalysisError
+
 __all__ = ["RM_ANOVA_COLUMNS", "MissingCellsError", "StatsError", "paired_tests", "rm_anova"]
 
 RM_ANOVA_COLUMNS: tuple[str, ...] = (
@@ -26,12 +28,22 @@ RM_ANOVA_COLUMNS: tuple[str, ...] = (
 ONE_DF_NOTE = "1 df: sphericity holds trivially"
 
 
-class StatsError(ValueError):
-    """The input of a statistical function is unusable; the message says why."""
+class StatsError(AnalysisError):
+    """The input of a statistical function is unusable; the message says why.
+
+    Raised by :func:`rm_anova` and :func:`paired_tests` for a table or arrays they cannot
+    use (a column that is not there, missing values, unpaired values), a design with too few
+    subjects, or an effect without error variance. An
+    :class:`~handlab.analysis.errors.AnalysisError`, hence a :class:`ValueError`.
+    """
 
 
 class MissingCellsError(StatsError):
-    """Some subjects lack a value in some cells of a repeated-measures design."""
+    """Some subjects lack a value in some cells of a repeated-measures design.
+
+    Raised by :func:`rm_anova` with ``missing="error"``; the message names the subjects with
+    missing cells and says how to go on (fill them in, or ``missing="listwise"``).
+    """
 
 
 def _helmert(k: int) -> np.ndarray:

@@ -1,4 +1,4 @@
-"""Tidy pandas tables read from a trial store (``sessions.store.StoreReader``).
+"""Tidy pandas tables read from a trial store (``handlab.sessions.store.StoreReader``).
 
 ``trials_table`` has one row per result row of every completed measurement attempt (for the
 force-level-tracking study: one row per subject x object x force level), with the metrics
@@ -6,15 +6,16 @@ recomputed from the raw streams; ``attempts_table`` has one row per attempt of a
 status; ``force_trace`` returns the fingertip forces of one attempt.
 
 A new measurement kind is added by writing a function ``(reader, attempt, results) -> list of
-row dicts`` (the kind's result and metric columns, in column order) and registering it in
-:data:`KIND_ROWS`; :func:`session_protocol` gives it the attempt's protocol.
+row dicts`` (the kind's result and metric columns, in column order) and registering it for the
+kind with :func:`register_rows` where it is defined; :func:`row_builder` looks it up and
+:func:`session_protocol` gives it the attempt's protocol.
 """
 
 from __future__ import annotations
 
 import logging
 import tomllib
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
@@ -24,9 +25,11 @@ from handlab.analysis.errors import AnalysisError
 from handlab.analysis.force_tracking import force_magnitude, level_metrics
 from handlab.sessions.store import StoreReader
 
-__all__ = ["trials_table", "attempts_table", "study_tables", "force_trace", "session_protocol", "KIND_ROWS",
+__all__ = ["unrequested_metric_columns", "trials_table", "attempts_table", "force_trace", "session_protocol",
+           "register_rows", "row_builder", "row_kinds", "stored_rows", "RowBuilder",
            "TRIAL_COLUMNS", "ATTEMPT_COLUMNS", "FORCE_LEVEL_COLUMNS", "FORCE_METRIC_COLUMNS",
-           "FINGERS"]
+           "REACH_COLUMNS", "HOLD_COLUMNS", "GLOVE_COLUMNS", "GESTURE_COLUMNS",
+           "PATTERN_COLUMNS", "ESF_COLUMNS", "FINGERS"]
 
 logger = logging.getLogger(__name__)
 
@@ -46,7 +49,71 @@ FINGERS = ("thumb", "index", "middle")
 
 _DEFAULT_SSE_RATE_HZ = 100.0
 
+#: ``(reader, attempt, results) -> rows``: the trials-table rows of one completed attempt,
+#: each a dict of the kind's result and metric columns in column order.
 RowBuilder = Callable[[StoreReader, dict[str, Any], list[dict[str, Any]]], list[dict[str, Any]]]
+
+_ROW_BUILDERS: dict[str, RowBuilder] = {}
+
+
+def register_rows(kinds: str | Sequence[str],
+                  builder: RowBuilder | None = None) -> Any:
+    """Register the row builder of one trial kind (or of several kinds that share it).
+
+    Use it once per builder, where the builder is defined: as a decorator,
+    ``@register_rows("track-force-levels")``, or as a call,
+    ``register_rows("gesture", stored_rows(...))``.
+
+    Parameters
+    ----------
+    kinds : str or sequence of str
+        The trial kind(s) whose completed attempts the builder turns into rows.
+    builder : RowBuilder, optional
+        The builder; without it, a decorator that registers the function it decorates.
+
+    Returns
+    -------
+    RowBuilder or callable
+        ``builder`` (or the decorator).
+
+    Raises
+    ------
+    AnalysisError
+        A kind already has a builder.
+    """
+    names = (kinds,) if isinstance(kinds, str) else tuple(kinds)
+
+    def register(fn: RowBuilder) -> RowBuilder:
+        for kind in names:
+            if kind in _ROW_BUILDERS:
+                raise AnalysisError(f"trial kind {kind!r} already has a row builder "
+                                    f"({_ROW_BUILDERS[kind].__qualname__}); register one builder "
+                                    "per kind")
+        for kind in names:
+            _ROW_BUILDERS[kind] = fn
+        return fn
+
+    return register if builder is None else register(builder)
+
+
+def row_kinds() -> list[str]:
+    """The trial kinds that have a row builder, sorted."""
+    return sorted(_ROW_BUILDERS)
+
+
+def row_builder(kind: str) -> RowBuilder:
+    """The row builder registered for ``kind``.
+
+    Raises
+    ------
+    AnalysisError
+        No builder is registered for ``kind``; the message names it and the kinds that have one.
+    """
+    if kind not in _ROW_BUILDERS:
+        raise AnalysisError(f"analysis.store_io has no table builder for trial kind {kind!r}; "
+                            f"known kinds: {row_kinds()}. Register one with "
+                            "handlab.analysis.store_io.register_rows.")
+    return _ROW_BUILDERS[kind]
 
 
 def session_protocol(reader: StoreReader, session: str) -> dict[str, Any]:
@@ -93,6 +160,7 @@ def _finger_force(reader: StoreReader, attempt_id: int, finger: str) -> tuple[np
     return stream.t_s, force_magnitude(stream.data[:, cols])
 
 
+@register_rows("track-force-levels")
 def _force_level_rows(reader: StoreReader, attempt: dict[str, Any],
                       results: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """Rows of a completed ``track-force-levels`` attempt: one per force level."""
@@ -151,10 +219,11 @@ HOLD_COLUMNS = ["angle_rad", "compensation", "decoder", "mean_distance", "max_di
                 "duration_s", "start_s"]
 
 
+@register_rows("reach-target")
 def _reach_rows(reader: StoreReader, attempt: dict[str, Any],
                 results: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """Rows of a completed ``reach-target`` attempt: one per target attempt, with the metrics
-    of :func:`analysis.target_acquisition.attempt_metrics` recomputed from the cursor trace;
+    of :func:`handlab.analysis.target_acquisition.attempt_metrics` recomputed from the cursor trace;
     ``duration_s`` is the target attempt's (onset to acquisition or timeout)."""
     from handlab.analysis.target_acquisition import attempt_metrics
 
@@ -175,10 +244,11 @@ def _reach_rows(reader: StoreReader, attempt: dict[str, Any],
     return rows
 
 
+@register_rows("hold-posture")
 def _hold_rows(reader: StoreReader, attempt: dict[str, Any],
                results: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """The row of a completed ``hold-posture`` attempt: the cursor's mean distance from the
-    origin over the hold (:func:`analysis.target_acquisition.hold_metrics`)."""
+    origin over the hold (:func:`handlab.analysis.target_acquisition.hold_metrics`)."""
     from handlab.analysis.target_acquisition import hold_metrics
 
     t, xy = _cursor_trace(reader, attempt["id"])
@@ -221,7 +291,8 @@ def stored_rows(kind: str, columns: list[str], required: tuple[str, ...] = ()) -
 
 #: Rows of the glove study's trials (calibration, verification, comparison, reference, aan):
 #: the metrics the trial computed from its paired EMG/FSR data, as stored.
-_glove_rows = stored_rows("glove-study", GLOVE_COLUMNS)
+_glove_rows = register_rows(("estimator-calibration", "grasp-estimate", "reference-force",
+                             "aan-grasp"), stored_rows("glove-study", GLOVE_COLUMNS))
 
 
 #: Columns of a ``gesture`` row (smart-glove study, paper 003), in order.
@@ -234,18 +305,8 @@ GESTURE_COLUMNS = ["gesture", "label", "repetition", "predicted", "predicted_lab
 #: the hold window (``predicted``), ``correct`` (0/1), the fraction of the window's samples
 #: classified correctly, and the gripper command it sent (``gripper_sent`` 0 when rate-limited
 #: or ``none``).
-_gesture_rows = stored_rows("gesture", GESTURE_COLUMNS, ("gesture", "predicted", "correct"))
-
-
-#: Kind of a measurement trial -> function building its ``trials_table`` rows.
-KIND_ROWS: dict[str, RowBuilder] = {"track-force-levels": _force_level_rows,
-                                    "reach-target": _reach_rows,
-                                    "hold-posture": _hold_rows,
-                                    "estimator-calibration": _glove_rows,
-                                    "grasp-estimate": _glove_rows,
-                                    "reference-force": _glove_rows,
-                                    "aan-grasp": _glove_rows}
-KIND_ROWS["gesture"] = _gesture_rows
+_gesture_rows = register_rows("gesture", stored_rows("gesture", GESTURE_COLUMNS,
+                                                     ("gesture", "predicted", "correct")))
 
 #: Columns of a ``motion-pattern-svm`` row, in order: the recording session's number over the
 #: schedule (1-based) and ``block#repetition``, the row label of the paper's Table 6 / Fig. 6b
@@ -260,10 +321,8 @@ PATTERN_COLUMNS = ["session_index", "session_key", "row", "training", "proof", "
 
 #: Rows of a completed ``motion-pattern-svm`` attempt: one per (Table 6 row, pattern), as the
 #: trial computed them from the session's recordings.
-_pattern_rows = stored_rows("motion-pattern-svm", PATTERN_COLUMNS, tuple(PATTERN_COLUMNS))
-
-
-KIND_ROWS["motion-pattern-svm"] = _pattern_rows
+_pattern_rows = register_rows("motion-pattern-svm", stored_rows(
+    "motion-pattern-svm", PATTERN_COLUMNS, tuple(PATTERN_COLUMNS)))
 
 #: Columns of an ``esf-grasp`` row (ESF grasp sets, paper 001), in order: the object and the
 #: condition (NESF, WESF, WVM; condition columns when they are block factors), the repetition
@@ -279,20 +338,57 @@ ESF_COLUMNS = ["object", "condition", "repetition", "grasp_type", "target_grade"
 
 
 #: The row of a completed ``esf-grasp`` trial: one grasp, as the trial measured it.
-_esf_rows = stored_rows("esf-grasp", ESF_COLUMNS, ("object", "condition", "repetition",
-                                                   "success"))
+_esf_rows = register_rows("esf-grasp", stored_rows("esf-grasp", ESF_COLUMNS, (
+    "object", "condition", "repetition", "success")))
 
 
-KIND_ROWS["esf-grasp"] = _esf_rows
+def _registered_kinds() -> set[str]:
+    from handlab.protocols.kinds import trial_kinds
+
+    return set(trial_kinds())
 
 
-def trials_table(reader: StoreReader) -> pd.DataFrame:
+def _as_stored(reader: StoreReader, attempt: dict[str, Any],
+               results: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Rows of a registered trial kind that has no builder of its own: its stored result rows,
+    columns in the order the store keeps them, without the condition columns."""
+    return [_without_conditions(dict(res), attempt) for res in results]
+
+
+def unrequested_metric_columns(protocol: dict[str, Any], kind: str) -> frozenset[str]:
+    """The columns of the metrics of trial kind ``kind`` that the protocol's ``[analysis]
+    metrics`` does not ask for; a column that also belongs to a requested metric is kept.
+
+    None are dropped when the key is left out, for a kind that declares no metrics, and for a
+    protocol stored before metric names were checked (one naming something no trial kind
+    offers: its list cannot be read as a selection)."""
+    from handlab.protocols.kinds import trial_kinds
+
+    requested = protocol.get("analysis", {}).get("metrics")
+    kinds = trial_kinds()
+    cls = kinds.get(kind)
+    if not isinstance(requested, list) or cls is None:
+        return frozenset()
+    offered = {name for k in kinds.values() for name in k.metrics}
+    if any(name not in offered for name in requested):
+        logger.info("the stored protocol's [analysis] metrics %s name metrics no trial kind "
+                    "offers; every metric column is kept", requested)
+        return frozenset()
+    keep = {c for name, m in cls.metrics.items() if name in requested for c in m.columns}
+    return frozenset(c for name, m in cls.metrics.items() if name not in requested
+                     for c in m.columns if c not in keep)
+
+
+def trials_table(reader: StoreReader, *, with_kind: bool = False) -> pd.DataFrame:
     """One row per result row of every completed measurement attempt.
 
     Parameters
     ----------
     reader : sessions.store.StoreReader
         An open store.
+    with_kind : bool, default False
+        Add a last column ``kind``: the trial kind of the attempt each row comes from (what
+        the report sections select their rows by). The export writes the table without it.
 
     Returns
     -------
@@ -300,7 +396,8 @@ def trials_table(reader: StoreReader) -> pd.DataFrame:
         Columns, in order: ``subject, session, protocol, block, trial, status`` (always
         ``completed``), ``started_s, duration_s`` (s, session clock), then one column per
         condition (e.g. ``object``, in the stored order), then the kind's result and metric
-        columns. For ``track-force-levels``: ``level_index`` (0-based), ``level_n`` (target,
+        columns (only the columns of the metrics the protocol's ``[analysis] metrics`` asks
+        for, see :func:`unrequested_metric_columns`). For ``track-force-levels``: ``level_index`` (0-based), ``level_n`` (target,
         N), ``level_start_s, level_end_s`` (s, session clock), ``tolerance_n`` (half-width of
         the band, N), ``finger`` (tracked finger), ``settled`` (bool),
         ``settling_time_s`` (s, NaN when not settled), ``sse_n2`` (N^2), ``mean_force_n,
@@ -312,32 +409,46 @@ def trials_table(reader: StoreReader) -> pd.DataFrame:
     Raises
     ------
     AnalysisError
-        A completed attempt has result rows but no row builder in :data:`KIND_ROWS`, or its data
-        are incomplete.
+        A completed attempt has result rows and its kind is neither a registered trial kind
+        (whose rows are then taken as stored) nor has a row builder (:func:`register_rows`),
+        or its data are incomplete; with ``with_kind``, a condition or
+        result column is itself called ``kind``.
     """
     rows: list[dict[str, Any]] = []
     cond_cols: list[str] = []
     extra_cols: list[str] = []
+    kinds: list[str] = []
+    unrequested: dict[tuple[str, str], frozenset[str]] = {}
     for att in reader.attempts(status="completed"):
-        builder = KIND_ROWS.get(att["kind"])
         results = reader.results(att["id"])
+        builder = _ROW_BUILDERS.get(att["kind"])
         if builder is None:
-            if results:
+            if not results:
+                continue
+            if att["kind"] not in _registered_kinds():
                 raise AnalysisError(
                     f"attempt {att['id']} (session {att['session']!r}, kind {att['kind']!r}) has "
                     f"{len(results)} result row(s) but analysis.store_io has no table builder for "
-                    f"kind {att['kind']!r}; known kinds: {sorted(KIND_ROWS)}. Register one in "
-                    "handlab.analysis.store_io.KIND_ROWS.")
-            continue
+                    f"kind {att['kind']!r}; known kinds: {row_kinds()}. Register one with "
+                    "handlab.analysis.store_io.register_rows.")
+            builder = _as_stored      # a trial kind's own result rows, as it stored them
         base = {k: att[k] for k in TRIAL_COLUMNS}
         for c in att["conditions"]:
             if c not in cond_cols:
                 cond_cols.append(c)
+        key = (att["session"], att["kind"])
+        if key not in unrequested:
+            unrequested[key] = unrequested_metric_columns(
+                session_protocol(reader, att["session"]), att["kind"])
+        drop = unrequested[key]
         for r in builder(reader, att, results):
+            if drop:
+                r = {c: v for c, v in r.items() if c not in drop}
             for c in r:  # a row may refine a leading column (a target's own duration_s)
                 if c not in extra_cols and c not in TRIAL_COLUMNS:
                     extra_cols.append(c)
             rows.append({**base, **att["conditions"], **r})
+            kinds.append(att["kind"])
     clash = [c for c in cond_cols if c in TRIAL_COLUMNS]
     if clash:
         raise AnalysisError(f"condition name(s) {clash} clash with trials-table columns")
@@ -350,23 +461,13 @@ def trials_table(reader: StoreReader) -> pd.DataFrame:
             df[c] = pd.to_numeric(df[c]).astype("float64")
     if "settled" in df:
         df["settled"] = df["settled"].astype(bool)
+    if with_kind:
+        if "kind" in df.columns:
+            raise AnalysisError("the trials table already has a column 'kind' (a condition or "
+                                "result of that name), so the trial kind cannot be added as "
+                                "one; rename the factor or result")
+        df["kind"] = pd.Series(kinds, index=df.index, dtype=object)
     return df
-
-
-def study_tables(reader: StoreReader, store_path: Any) -> tuple[list[dict[str, Any]],
-                                                                pd.DataFrame, pd.DataFrame]:
-    """What a study's report starts from: the store's sessions, :func:`trials_table` and
-    :func:`attempts_table`.
-
-    Raises
-    ------
-    AnalysisError
-        The store holds no session.
-    """
-    sessions = reader.sessions()
-    if not sessions:
-        raise AnalysisError(f"store {str(store_path)!r} holds no session; run one first")
-    return sessions, trials_table(reader), attempts_table(reader)
 
 
 def attempts_table(reader: StoreReader) -> pd.DataFrame:

@@ -1,4 +1,4 @@
-"""Metrics of the target-acquisition and balance tasks (paper 004, V-A, V-B, VI; PROTOCOLS.md 3-4).
+"""Metrics of the target-acquisition and balance tasks (paper 004, V-A, V-B, VI).
 
 The cursor trace of an attempt is a sequence of samples ``(t_s[i], xy[i])`` on the session
 clock, the instants at which the control loop computed and showed the cursor. A dwell is
@@ -471,7 +471,7 @@ def compare_decoders(
     -------
     pandas.DataFrame
         Columns :data:`COMPARISON_COLUMNS`: ``metric``, ``decoder_x``, ``decoder_y`` and the
-        fields of :func:`analysis.stats.paired_tests` (``n`` subjects, mean and sample SD of
+        fields of :func:`handlab.analysis.stats.paired_tests` (``n`` subjects, mean and sample SD of
         each decoder, paired t-test ``t``, ``df``, ``p_t``, Wilcoxon signed-rank ``w_stat``,
         ``p_wilcoxon``; all two-sided). With 5 subjects the exact Wilcoxon p-value cannot be
         below 0.0625.
@@ -482,7 +482,7 @@ def compare_decoders(
         Missing columns, not exactly two decoders, several rows per subject x decoder, or a
         subject without a value for one of the decoders.
     analysis.stats.StatsError
-        From :func:`~analysis.stats.paired_tests`, e.g. fewer than 2 subjects.
+        From :func:`~handlab.analysis.stats.paired_tests`, e.g. fewer than 2 subjects.
     """
     if not isinstance(summary, pd.DataFrame):
         raise AnalysisError(f"Invalid value for the 'summary' parameter: expected a pandas "

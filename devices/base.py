@@ -17,11 +17,14 @@ from typing import Any
 
 import numpy as np
 
+from handlab.models.checks import check_int
+
+from .errors import DeviceError, DeviceTypeError, DeviceValueError
 from .safety import (GloveLimits, GripperLimits, HandLimits, ProstheticHandLimits,
                      StimulationCommand, StimulationLimits, VibrationLimits, VibrationMotorLimits)
 
 __all__ = [
-    "DeviceError",
+    "DeviceError",          # defined in devices.errors; callers of the base classes catch it
     "SampleBlock",
     "Device",
     "InputDevice",
@@ -42,10 +45,6 @@ __all__ = [
 ]
 
 logger = logging.getLogger(__name__)
-
-
-class DeviceError(OSError):
-    """A device failed, went silent, or was asked for something it cannot do."""
 
 
 class SampleBlock:
@@ -184,11 +183,11 @@ class HandActuator(Device):
         try:
             safe = self.limits.clip_velocity(qdot_rad_s)
         except TypeError:
-            raise DeviceError(f"{self.role}: joint velocity command {qdot_rad_s!r} is not a "
-                              "sequence of numbers") from None
+            raise DeviceTypeError(f"{self.role}: joint velocity command {qdot_rad_s!r} is not a "
+                                  "sequence of numbers") from None
         if len(safe) != self.n_joints:
-            raise DeviceError(f"{self.role}: joint velocity command has {len(safe)} values; "
-                              f"expected {self.n_joints} (one per joint)")
+            raise DeviceValueError(f"{self.role}: joint velocity command has {len(safe)} values; "
+                                   f"expected {self.n_joints} (one per joint)")
         if not self._command_allowed(self.limits.min_command_interval_s,
                                      lowers=not any(safe)):
             return self._sent_velocity
@@ -235,12 +234,13 @@ class GloveActuator(Device):
     def command_forces(self, forces_n: "list[float]") -> list[float]:
         """Send one force per finger (N), clipped to [0, cap]; return what was sent."""
         if len(forces_n) != len(self.fingers):
-            raise DeviceError(f"{self.role}: {len(forces_n)} finger forces for fingers "
-                              f"{self.fingers}; expected one each")
+            raise DeviceValueError(f"{self.role}: {len(forces_n)} finger forces for fingers "
+                                   f"{self.fingers}; expected one each")
         try:
             safe = self.limits.clip_forces(forces_n)
         except (TypeError, ValueError):
-            raise DeviceError(f"{self.role}: finger forces {forces_n!r} are not numbers") from None
+            raise DeviceTypeError(f"{self.role}: finger forces {forces_n!r} are not "
+                                  "numbers") from None
         lowers = all(f <= g for f, g in zip(safe, self._sent_forces))
         if not self._command_allowed(self.limits.min_command_interval_s, lowers=lowers):
             return self._sent_forces
@@ -307,12 +307,12 @@ class SmartGloveSource(InputDevice):
     ``read`` returns the raw ADC codes, shape (n_samples, 3), columns ``index, middle, fsr``
     (units ``"counts"``): ADS1015 12-bit codes for the flex sensors, the board's 10-bit
     ``analogRead`` code for the FSR. Drivers parse the glove's lines with
-    :mod:`devices.smart_glove`, the one definition of the line protocol.
+    :mod:`handlab.devices.smart_glove`, the one definition of the line protocol.
 
     Attributes
     ----------
     rejected_lines : int
-        Lines that did not parse (see :class:`devices.smart_glove.SampleAssembler`).
+        Lines that did not parse (see :class:`handlab.devices.smart_glove.SampleAssembler`).
     lost_samples : int
         Samples missing from the sequence counter.
     """
@@ -332,7 +332,7 @@ class GripperOutput(Device):
 
     ``release`` opens the gripper to let a person take the object it holds (a hand-over);
     ``open`` opens it with nothing in it. The public :meth:`command` checks the name, applies
-    the rate limit of :class:`~devices.safety.GripperLimits` and keeps a log of every request.
+    the rate limit of :class:`~handlab.devices.safety.GripperLimits` and keeps a log of every request.
 
     Parameters
     ----------
@@ -354,8 +354,9 @@ class GripperOutput(Device):
     def __init__(self, role: str, limits: GripperLimits, safe_state: str = "hold") -> None:
         super().__init__(role)
         if safe_state not in GRIPPER_SAFE_STATES:
-            raise DeviceError(f"{role}: Invalid value for the 'safe_state' parameter. Allowed "
-                              f"values are 'hold', 'open', but got {safe_state!r} instead.")
+            raise DeviceValueError(f"{role}: Invalid value for the 'safe_state' parameter. "
+                                   f"Allowed values are 'hold', 'open', but got {safe_state!r} "
+                                   "instead.")
         self.limits = limits
         self.safe_mode = safe_state
         self.log: list[tuple[float, str, str]] = []
@@ -376,15 +377,15 @@ class GripperOutput(Device):
         it is logged as ``"rate-limited"`` and False is returned.
         """
         if not isinstance(name, str) or name not in GRIPPER_COMMANDS:
-            raise DeviceError(f"{self.role}: unknown gripper command {name!r}; expected one of "
-                              f"{', '.join(repr(c) for c in GRIPPER_COMMANDS)}")
+            raise DeviceValueError(f"{self.role}: unknown gripper command {name!r}; expected "
+                                   f"one of {', '.join(repr(c) for c in GRIPPER_COMMANDS)}")
         try:
             t = float(t_s)
         except (TypeError, ValueError):
             t = float("nan")
         if not np.isfinite(t):
-            raise DeviceError(f"{self.role}: gripper command time {t_s!r} is not a finite "
-                              "number of seconds")
+            raise DeviceValueError(f"{self.role}: gripper command time {t_s!r} is not a finite "
+                                   "number of seconds")
         if self.commands_blocked and name == "close":      # a stop: nothing closes the gripper
             self.blocked_commands += 1
             self.log.append((t, name, "stopped"))
@@ -431,24 +432,24 @@ def _channel_index(role: str, labels: list[str], channel: "int | str") -> int:
     if isinstance(channel, str):
         if channel in labels:
             return labels.index(channel)
-        raise DeviceError(f"{role}: unknown channel {channel!r}; expected one of {labels}")
+        raise DeviceValueError(f"{role}: unknown channel {channel!r}; expected one of {labels}")
     if isinstance(channel, bool) or not isinstance(channel, int) or not 0 <= channel < len(labels):
-        raise DeviceError(f"{role}: channel {channel!r} does not exist; expected "
-                          f"0..{len(labels) - 1} or one of {labels}")
+        raise DeviceValueError(f"{role}: channel {channel!r} does not exist; expected "
+                               f"0..{len(labels) - 1} or one of {labels}")
     return channel
 
 
 def _grade_number(role: str, grade: object, n: int) -> int:
-    if isinstance(grade, bool) or not isinstance(grade, (int, np.integer)) or not 0 <= grade <= n:
-        raise DeviceError(f"{role}: grade {grade!r} is not an integer from 0 (off) to {n}")
-    return int(grade)
+    return check_int(f"{role}: grade", grade, 0, n, error=DeviceValueError,
+                     message="{name} {value!r} is not {expected}",
+                     expected=f"an integer from 0 (off) to {n}")
 
 
 class ElectrotactileStimulator(Device):
     """An electro-cutaneous stimulator, one electrode per channel (paper 001: A thumb, B index,
     C the other three fingers), each driven with a grade of the stimulation table.
 
-    Every public method passes through :class:`~devices.safety.StimulationLimits`: no grade,
+    Every public method passes through :class:`~handlab.devices.safety.StimulationLimits`: no grade,
     frequency, duty cycle, current or voltage a caller asks for reaches the driver's
     ``_write_channel`` hook above the caps. The safe state is every channel off.
 
@@ -469,8 +470,8 @@ class ElectrotactileStimulator(Device):
                  voltage_v: float = 20.0) -> None:
         super().__init__(role)
         if len(channels) != limits.n_channels:
-            raise DeviceError(f"{role}: {len(channels)} channel labels {channels} for a "
-                              f"stimulator with {limits.n_channels} channels")
+            raise DeviceValueError(f"{role}: {len(channels)} channel labels {channels} for a "
+                                   f"stimulator with {limits.n_channels} channels")
         self.channels = list(channels)
         self.limits = limits
         self.grades = tuple(grades) if grades is not None else _default_grades()
@@ -512,8 +513,8 @@ class ElectrotactileStimulator(Device):
         """One grade per channel (0: off), in channel order; return what was sent."""
         if len(grades) != len(self.channels):
             self.off()
-            raise DeviceError(f"{self.role}: {len(grades)} grades {list(grades)} for channels "
-                              f"{self.channels}; expected one each")
+            raise DeviceValueError(f"{self.role}: {len(grades)} grades {list(grades)} for "
+                                   f"channels {self.channels}; expected one each")
         return [self.stimulate(i, g) for i, g in enumerate(grades)]
 
     def off(self) -> None:
@@ -539,7 +540,7 @@ class ProstheticHand(Device):
 
     Commands: :meth:`preshape` for a grasp type, :meth:`close_fingers` with a closing force
     per motor, :meth:`open_hand`. The per-motor cap of
-    :class:`~devices.safety.ProstheticHandLimits` is applied in :meth:`close_fingers` before
+    :class:`~handlab.devices.safety.ProstheticHandLimits` is applied in :meth:`close_fingers` before
     the driver's hook sees the command. The safe state stops every motor's squeeze (closing
     force 0, posture held) without opening the hand, so that an emergency stop does not drop
     what the hand holds.
@@ -560,8 +561,8 @@ class ProstheticHand(Device):
     def preshape(self, grasp_type: str) -> None:
         """Drive the fingers to the preshape of ``grasp_type`` (grasp, hook or pinch)."""
         if grasp_type not in PROSTHESIS_GRASP_TYPES:
-            raise DeviceError(f"{self.role}: unknown grasp type {grasp_type!r}; expected one of "
-                              f"{', '.join(PROSTHESIS_GRASP_TYPES)}")
+            raise DeviceValueError(f"{self.role}: unknown grasp type {grasp_type!r}; expected "
+                                   f"one of {', '.join(PROSTHESIS_GRASP_TYPES)}")
         if self.commands_blocked:                          # an emergency stop holds the hand
             self.blocked_commands += 1
             return
@@ -572,12 +573,12 @@ class ProstheticHand(Device):
         clipped to ``[0, max_torque_nm]``; return what was sent. (Not :meth:`Device.close`,
         which closes the connection.)"""
         if len(torques_nm) != len(self.motors):
-            raise DeviceError(f"{self.role}: {len(torques_nm)} closing forces for motors "
-                              f"{self.motors}; expected one each")
+            raise DeviceValueError(f"{self.role}: {len(torques_nm)} closing forces for motors "
+                                   f"{self.motors}; expected one each")
         try:
             safe = self.limits.clip_torques(list(torques_nm))
         except (TypeError, ValueError):
-            raise DeviceError(f"{self.role}: closing forces {torques_nm!r} are not numbers") \
+            raise DeviceTypeError(f"{self.role}: closing forces {torques_nm!r} are not numbers") \
                 from None
         lowers = all(t <= u for t, u in zip(safe, self._sent_close))
         if not self._command_allowed(self.limits.min_command_interval_s, lowers=lowers):
@@ -628,7 +629,7 @@ class VibrationMotorArray(Device):
     """Vibration motors, one per finger group, each driven at the pulse frequency of a
     stimulation grade (the vibrotactile condition of paper 001 codes the same grades as the
     electrotactile one). Frequencies pass through
-    :class:`~devices.safety.VibrationMotorLimits`; the safe state is every motor off.
+    :class:`~handlab.devices.safety.VibrationMotorLimits`; the safe state is every motor off.
 
     Parameters
     ----------
@@ -643,8 +644,8 @@ class VibrationMotorArray(Device):
                  grades: "tuple | None" = None) -> None:
         super().__init__(role)
         if len(motors) != limits.n_motors:
-            raise DeviceError(f"{role}: {len(motors)} motor labels {motors} for an array of "
-                              f"{limits.n_motors} motors")
+            raise DeviceValueError(f"{role}: {len(motors)} motor labels {motors} for an array of "
+                                   f"{limits.n_motors} motors")
         self.motors = list(motors)
         self.limits = limits
         self.grades = tuple(grades) if grades is not None else _default_grades()
@@ -665,8 +666,8 @@ class VibrationMotorArray(Device):
         """One grade per motor (0: off), in motor order; return the frequencies sent."""
         if len(grades) != len(self.motors):
             self.off()
-            raise DeviceError(f"{self.role}: {len(grades)} grades {list(grades)} for motors "
-                              f"{self.motors}; expected one each")
+            raise DeviceValueError(f"{self.role}: {len(grades)} grades {list(grades)} for motors "
+                                   f"{self.motors}; expected one each")
         return [self.vibrate(i, g) for i, g in enumerate(grades)]
 
     def off(self) -> None:

@@ -7,6 +7,8 @@ prints them (hexadecimal text).
 
 from __future__ import annotations
 
+from .errors import DeviceValueError
+
 __all__ = ["FRAME_GRASP", "FRAME_UNCLENCH", "FRAME_PINCH", "INSTRUCTION_FRAMES", "frame_bytes"]
 
 FRAME_GRASP = "F700AA11AA11"
@@ -26,11 +28,11 @@ def frame_bytes(instruction: str) -> bytes:
 
     Raises
     ------
-    ValueError
+    DeviceValueError
         ``instruction`` is not one of ``grasp``, ``unclench``, ``pinch``.
     """
     try:
         return bytes.fromhex(INSTRUCTION_FRAMES[instruction])
     except (KeyError, TypeError):
-        raise ValueError(f"unknown instruction {instruction!r}; expected one of "
-                         f"{', '.join(INSTRUCTION_FRAMES)}") from None
+        raise DeviceValueError(f"unknown instruction {instruction!r}; expected one of "
+                               f"{', '.join(INSTRUCTION_FRAMES)}") from None

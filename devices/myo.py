@@ -1,7 +1,7 @@
 """The Myo armband's Bluetooth protocol: UUIDs, payload decoders, command builders, sample timing.
 
 Pure Python and numpy: nothing here talks to Bluetooth, so it imports (and is tested) on a
-machine without a Bluetooth stack. The BLE driver is :mod:`devices.myo_ble`.
+machine without a Bluetooth stack. The BLE driver is :mod:`handlab.devices.myo_ble`.
 
 Every layout follows Thalmic Labs' ``myohw.h`` (github.com/thalmiclabs/myo-bluetooth); the
 struct each function reads or writes is named in its docstring. The header says "all values
@@ -12,7 +12,6 @@ little-endian, and working open-source drivers pack ``vibrate2`` durations low b
 
 from __future__ import annotations
 
-import difflib
 import math
 import struct
 from collections.abc import Mapping, Sequence
@@ -20,7 +19,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .base import DeviceError
+from handlab.models.checks import INVALID_VALUE, check_int, check_option, check_positive
+
+from .errors import DeviceValueError
 
 __all__ = [
     "MyoProtocolError",
@@ -40,8 +41,15 @@ __all__ = [
 ]
 
 
-class MyoProtocolError(DeviceError, ValueError):
-    """A Myo payload or command argument does not fit the ``myohw.h`` layout."""
+class MyoProtocolError(DeviceValueError):
+    """A Myo payload or command argument does not fit the ``myohw.h`` layout.
+
+    Raised by the payload decoders for a notification of the wrong length, and by the command
+    builders, :class:`SampleClock` and the BLE driver for an argument out of range or not
+    among the allowed values. A :class:`~handlab.devices.errors.DeviceValueError`, hence a
+    :class:`ValueError` (and not an :class:`OSError`: a link fault of the armband is a
+    :class:`~handlab.devices.errors.DeviceIOError`).
+    """
 
 
 # -- UUIDs (myohw_services, myohw_standard_services) ---------------------------------------------
@@ -102,26 +110,10 @@ _HARDWARE_REVS = {0: "unknown", 1: "REV-C", 2: "REV-D"}          # myohw_hardwar
 
 def _check_option(param: str, value: object, allowed: Mapping[str, int]) -> int:
     """Return the protocol code of ``value``, given by name or by code."""
-    if isinstance(value, str) and value in allowed:
-        return allowed[value]
     if isinstance(value, (int, np.integer)) and not isinstance(value, bool) \
             and value in allowed.values():
         return int(value)
-    names = ", ".join(f"'{k}' ({v})" for k, v in allowed.items())
-    hint = ""
-    if isinstance(value, str):
-        close = difflib.get_close_matches(value, list(allowed), n=1, cutoff=0.6)
-        hint = f" Did you mean '{close[0]}'?" if close else ""
-    raise MyoProtocolError(f"Invalid value for the '{param}' parameter. Allowed values are "
-                           f"{names}, but got {value!r} instead.{hint}")
-
-
-def _check_int(param: str, value: object, lo: int, hi: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) \
-            or not lo <= value <= hi:
-        raise MyoProtocolError(f"Invalid value for the '{param}' parameter: expected an integer "
-                               f"from {lo} to {hi}, but got {value!r} instead.")
-    return int(value)
+    return check_option(param, value, allowed, error=MyoProtocolError)
 
 
 def _check_length(what: str, payload: bytes, expected: int) -> bytes:
@@ -273,8 +265,11 @@ def vibrate2_command(steps: Sequence[tuple[int, int]]) -> bytes:
         except (TypeError, ValueError):
             raise MyoProtocolError(f"Invalid value for the 'steps[{i}]' parameter: expected a "
                                    f"(duration_ms, strength) pair, but got {step!r}.") from None
-        body += struct.pack("<HB", _check_int(f"steps[{i}].duration_ms", duration_ms, 0, 65535),
-                            _check_int(f"steps[{i}].strength", strength, 0, 255))
+        body += struct.pack(
+            "<HB", check_int(f"steps[{i}].duration_ms", duration_ms, 0, 65535,
+                             error=MyoProtocolError, message=INVALID_VALUE),
+            check_int(f"steps[{i}].strength", strength, 0, 255, error=MyoProtocolError,
+                      message=INVALID_VALUE))
     body += b"\x00" * 3 * (_VIBRATE2_STEPS - len(steps))
     return _command(_CMD_VIBRATE2, body)
 
@@ -351,16 +346,12 @@ class SampleClock:
     """
 
     def __init__(self, rate_hz: float, samples_per_packet: int, window_s: float = 0.5) -> None:
-        if not (isinstance(rate_hz, (int, float)) and math.isfinite(rate_hz) and rate_hz > 0):
-            raise MyoProtocolError(f"Invalid value for the 'rate_hz' parameter: expected a "
-                                   f"positive number, but got {rate_hz!r} instead.")
-        _check_int("samples_per_packet", samples_per_packet, 1, 1024)
-        if not (isinstance(window_s, (int, float)) and math.isfinite(window_s) and window_s > 0):
-            raise MyoProtocolError(f"Invalid value for the 'window_s' parameter: expected a "
-                                   f"positive number, but got {window_s!r} instead.")
-        self.rate_hz = float(rate_hz)
-        self.samples_per_packet = int(samples_per_packet)
-        self.window_s = float(window_s)
+        self.rate_hz = check_positive("rate_hz", rate_hz, error=MyoProtocolError,
+                                      message=INVALID_VALUE, expected="a positive number")
+        self.samples_per_packet = check_int("samples_per_packet", samples_per_packet, 1, 1024,
+                                            error=MyoProtocolError, message=INVALID_VALUE)
+        self.window_s = check_positive("window_s", window_s, error=MyoProtocolError,
+                                       message=INVALID_VALUE, expected="a positive number")
         self.reset()
 
     def reset(self) -> None:

@@ -1,14 +1,14 @@
 """Myo armband over Bluetooth LE, through bleak.
 
 One :class:`MyoArmband` owns the BLE link and offers the three roles of the armband as separate
-devices that a rig binds by role: ``armband.emg`` (:class:`~devices.base.EmgSource`, 8 channels
-at 200 Hz), ``armband.imu`` (:class:`~devices.base.ImuSource`, quaternion, acceleration and
+devices that a rig binds by role: ``armband.emg`` (:class:`~handlab.devices.base.EmgSource`, 8 channels
+at 200 Hz), ``armband.imu`` (:class:`~handlab.devices.base.ImuSource`, quaternion, acceleration and
 angular rate at 50 Hz) and ``armband.vibration``
-(:class:`~devices.base.VibrotactileActuator`). Opening any of them connects; the link closes
+(:class:`~handlab.devices.base.VibrotactileActuator`). Opening any of them connects; the link closes
 when the last one (or the armband itself) is closed.
 
 bleak runs in an asyncio loop on a thread of its own. Notifications are decoded there, stamped
-with the session clock (:class:`~devices.myo.SampleClock`) and put in locked buffers;
+with the session clock (:class:`~handlab.devices.myo.SampleClock`) and put in locked buffers;
 :meth:`MyoEmg.read` only swaps a buffer out, and vibration commands are handed to the BLE
 thread without waiting, so the control loop never waits for the radio. When the link drops,
 the driver reconnects with exponential backoff and sends never-sleep and the streaming modes
@@ -23,7 +23,6 @@ from __future__ import annotations
 import asyncio
 import concurrent.futures
 import logging
-import math
 import sys
 import threading
 import time
@@ -35,7 +34,10 @@ from typing import Any
 
 import numpy as np
 
-from .base import Device, DeviceError, EmgSource, ImuSource, SampleBlock, VibrotactileActuator
+from handlab.models.checks import INVALID_VALUE, check_int, check_positive
+
+from .base import Device, EmgSource, ImuSource, SampleBlock, VibrotactileActuator
+from .errors import DeviceError, DeviceIOError, DeviceTypeError
 from .myo import (BATTERY_LEVEL_CHAR, COMMAND_CHAR, CONTROL_SERVICE, EMG_DATA_CHARS, EMG_MODES,
                   EMG_RATE_HZ, EMG_SAMPLES_PER_PACKET, FIRMWARE_VERSION_CHAR, IMU_DATA_CHAR,
                   IMU_MODES, IMU_RATE_HZ, MYO_INFO_CHAR, N_EMG_CHANNELS, FirmwareVersion, MyoInfo,
@@ -66,40 +68,42 @@ def _import_bleak() -> ModuleType:
     try:
         import bleak
     except ImportError as exc:
-        raise DeviceError("the Myo driver needs the 'bleak' package, which is not installed "
-                          "(pip install bleak)") from exc
+        raise DeviceIOError("the Myo driver needs the 'bleak' package, which is not installed "
+                            "(pip install bleak)") from exc
     return bleak
 
 
-def _translate_ble_error(exc: BaseException, doing: str) -> DeviceError:
-    """A :class:`DeviceError` that says what went wrong in the words of the lab, not of D-Bus."""
+def _translate_ble_error(exc: BaseException, doing: str) -> DeviceIOError:
+    """A :class:`DeviceIOError` that says what went wrong in the words of the lab, not of D-Bus."""
     from bleak.exc import (BleakBluetoothNotAvailableError, BleakBluetoothNotAvailableReason,
                            BleakDBusError, BleakDeviceNotFoundError)
     reasons = BleakBluetoothNotAvailableReason
     if isinstance(exc, BleakBluetoothNotAvailableError):
         text = str(exc.args[0]) if exc.args else str(exc)
         if exc.reason in (reasons.NO_BLUETOOTH, reasons.NO_BLE_CENTRAL_ROLE):
-            return DeviceError(f"no Bluetooth adapter found while {doing}: {text} {_ADAPTER_HINT}")
+            return DeviceIOError(f"no Bluetooth adapter found while {doing}: {text} "
+                                 f"{_ADAPTER_HINT}")
         if exc.reason is reasons.POWERED_OFF:
-            return DeviceError(f"the Bluetooth adapter is powered off ({doing}): {text} Turn "
-                               "Bluetooth on (e.g. 'bluetoothctl power on') and try again.")
-        return DeviceError(f"Bluetooth is not available while {doing}: {text} "
-                           f"({exc.reason.name.lower()})")
+            return DeviceIOError(f"the Bluetooth adapter is powered off ({doing}): {text} Turn "
+                                 "Bluetooth on (e.g. 'bluetoothctl power on') and try again.")
+        return DeviceIOError(f"Bluetooth is not available while {doing}: {text} "
+                             f"({exc.reason.name.lower()})")
     if isinstance(exc, BleakDBusError) and exc.dbus_error == "org.bluez.Error.NotReady":
-        return DeviceError(f"the Bluetooth adapter is powered off or not ready ({doing}): {exc}. "
-                           "Turn Bluetooth on (e.g. 'bluetoothctl power on') and try again.")
+        return DeviceIOError(f"the Bluetooth adapter is powered off or not ready ({doing}): "
+                             f"{exc}. Turn Bluetooth on (e.g. 'bluetoothctl power on') and try "
+                             "again.")
     if sys.platform.startswith("linux") and isinstance(exc, (FileNotFoundError,
                                                              ConnectionRefusedError)):
-        return DeviceError(f"no Bluetooth adapter found while {doing}: the BlueZ Bluetooth "
-                           f"service cannot be reached on the D-Bus system bus "
-                           f"({type(exc).__name__}: {exc}); is bluetoothd running? "
-                           f"{_ADAPTER_HINT}")
+        return DeviceIOError(f"no Bluetooth adapter found while {doing}: the BlueZ Bluetooth "
+                             f"service cannot be reached on the D-Bus system bus "
+                             f"({type(exc).__name__}: {exc}); is bluetoothd running? "
+                             f"{_ADAPTER_HINT}")
     if isinstance(exc, BleakDeviceNotFoundError):
-        return DeviceError(f"the Bluetooth stack does not know the Myo {exc.identifier} "
-                           f"({doing}); is it charged, awake and in range?")
+        return DeviceIOError(f"the Bluetooth stack does not know the Myo {exc.identifier} "
+                             f"({doing}); is it charged, awake and in range?")
     if isinstance(exc, TimeoutError):
-        return DeviceError(f"timed out while {doing}")
-    return DeviceError(f"Bluetooth error while {doing}: {type(exc).__name__}: {exc}")
+        return DeviceIOError(f"timed out while {doing}")
+    return DeviceIOError(f"Bluetooth error while {doing}: {type(exc).__name__}: {exc}")
 
 
 # -- scanning ---------------------------------------------------------------------------------------
@@ -145,9 +149,8 @@ async def scan(timeout_s: float = 5.0, name: str | None = None, address: str | N
     list of FoundMyo
         Strongest signal first.
     """
-    if not (isinstance(timeout_s, (int, float)) and math.isfinite(timeout_s) and timeout_s > 0):
-        raise MyoProtocolError(f"Invalid value for the 'timeout_s' parameter: expected a "
-                               f"positive number of seconds, but got {timeout_s!r} instead.")
+    timeout_s = check_positive("timeout_s", timeout_s, error=MyoProtocolError,
+                               message=INVALID_VALUE, expected="a positive number of seconds")
     bleak = _import_bleak()
     wanted = address.lower() if address is not None else None
     found: dict[str, FoundMyo] = {}
@@ -225,7 +228,7 @@ class MyoArmband(Device):
     role, emg_role, imu_role, vibration_role : str
         Role names of the armband and of its three role devices.
     emg_mode, imu_mode : str or int
-        Streaming modes (``devices.myo.EMG_MODES``, ``IMU_MODES``), re-sent after every
+        Streaming modes (``handlab.devices.myo.EMG_MODES``, ``IMU_MODES``), re-sent after every
         connection. ``"send_emg_raw"`` is the unfiltered EMG, ``"send_emg"`` the armband's
         filtered EMG.
     vibration_limits : VibrationLimits or None
@@ -258,27 +261,22 @@ class MyoArmband(Device):
                  scanner_backend: type | None = None) -> None:
         super().__init__(role)
         if not callable(clock):
-            raise DeviceError(f"{role}: clock must be a callable returning session seconds; "
-                              f"got {clock!r}")
+            raise DeviceTypeError(f"{role}: clock must be a callable returning session seconds; "
+                                  f"got {clock!r}")
         self.clock = clock
         self.name = name
         self.address = address
         self.emg_mode = _check_option("emg_mode", emg_mode, EMG_MODES)
         self.imu_mode = _check_option("imu_mode", imu_mode, IMU_MODES)
-        if isinstance(vibration_strength, bool) or not isinstance(vibration_strength, int) \
-                or not 1 <= vibration_strength <= 255:
-            raise MyoProtocolError(f"Invalid value for the 'vibration_strength' parameter: "
-                                   f"expected an integer from 1 to 255, but got "
-                                   f"{vibration_strength!r} instead.")
-        self.vibration_strength = vibration_strength
+        self.vibration_strength = check_int("vibration_strength", vibration_strength, 1, 255,
+                                            error=MyoProtocolError, message=INVALID_VALUE)
         for param, value in (("scan_timeout_s", scan_timeout_s),
                              ("connect_timeout_s", connect_timeout_s),
                              ("reconnect_delay_s", reconnect_delay_s),
                              ("reconnect_max_delay_s", reconnect_max_delay_s),
                              ("buffer_s", buffer_s)):
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-                raise MyoProtocolError(f"Invalid value for the '{param}' parameter: expected a "
-                                       f"positive number of seconds, but got {value!r} instead.")
+            check_positive(param, value, error=MyoProtocolError, message=INVALID_VALUE,
+                           expected="a positive number of seconds")
         self.scan_timeout_s = float(scan_timeout_s)
         self.connect_timeout_s = float(connect_timeout_s)
         self.reconnect_delay_s = float(reconnect_delay_s)
@@ -395,7 +393,7 @@ class MyoArmband(Device):
         """Read the battery level now (percent). Blocks up to ``timeout_s``: not for the loop."""
         client, loop = self._client, self._loop
         if not self._connected or client is None or loop is None:
-            raise DeviceError(f"{self.role}: cannot read the battery: the Myo is not connected")
+            raise DeviceIOError(f"{self.role}: cannot read the battery: the Myo is not connected")
 
         async def read() -> int:
             return decode_battery(await client.read_gatt_char(BATTERY_LEVEL_CHAR))
@@ -403,8 +401,8 @@ class MyoArmband(Device):
         try:
             self._battery = asyncio.run_coroutine_threadsafe(read(), loop).result(timeout_s)
         except concurrent.futures.TimeoutError:
-            raise DeviceError(f"{self.role}: reading the battery timed out after "
-                              f"{timeout_s:g} s") from None
+            raise DeviceIOError(f"{self.role}: reading the battery timed out after "
+                                f"{timeout_s:g} s") from None
         except MyoProtocolError:
             raise
         except Exception as exc:
@@ -440,8 +438,8 @@ class MyoArmband(Device):
         except BaseException as exc:
             self._stop_loop()
             if isinstance(exc, concurrent.futures.TimeoutError):
-                raise DeviceError(f"{self.role}: the Myo did not connect within "
-                                  f"{budget_s:g} s") from None
+                raise DeviceIOError(f"{self.role}: the Myo did not connect within "
+                                    f"{budget_s:g} s") from None
             raise
         self._running = True
 
@@ -499,7 +497,7 @@ class MyoArmband(Device):
                 raise
             except Exception as exc:
                 if not first.done():
-                    first.set_exception(exc if isinstance(exc, DeviceError) else DeviceError(
+                    first.set_exception(exc if isinstance(exc, DeviceError) else DeviceIOError(
                         f"{self.role}: connecting to the Myo failed: {type(exc).__name__}: "
                         f"{exc}"))
                     return
@@ -545,13 +543,13 @@ class MyoArmband(Device):
         which = (f"with address {self.address}" if self.address is not None else
                  f"named {self.name!r}" if self.name is not None else "")
         if not found:
-            raise DeviceError(f"{self.role}: no Myo armband {which + ' ' if which else ''}"
-                              f"found within {self.scan_timeout_s:g} s of scanning; is it "
-                              "charged, awake (move it) and not connected to another computer?")
+            raise DeviceIOError(f"{self.role}: no Myo armband {which + ' ' if which else ''}"
+                                f"found within {self.scan_timeout_s:g} s of scanning; is it "
+                                "charged, awake (move it) and not connected to another computer?")
         if len(found) > 1:
             listing = ", ".join(f"{f.address} ({f.name}, {f.rssi} dBm)" for f in found)
-            raise DeviceError(f"{self.role}: found {len(found)} Myo armbands: {listing}; pass "
-                              "address= to choose one")
+            raise DeviceIOError(f"{self.role}: found {len(found)} Myo armbands: {listing}; pass "
+                                "address= to choose one")
         return found[0]
 
     async def _configure(self, client: Any) -> None:
@@ -570,7 +568,7 @@ class MyoArmband(Device):
         await client.write_gatt_char(COMMAND_CHAR, set_mode_command(
             self.emg_mode, self.imu_mode, "disabled"), response=True)
         if self._link_lost.is_set():
-            raise DeviceError(f"{self.role}: the link to the Myo dropped while configuring it")
+            raise DeviceIOError(f"{self.role}: the link to the Myo dropped while configuring it")
         self._connected = True
         logger.info("%s: Myo %s connected, firmware %s (%s), battery %s %%", self.role,
                     client.address, self._firmware, self._firmware.hardware, self._battery)

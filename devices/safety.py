@@ -12,13 +12,31 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from handlab.models.checks import check_int, check_nonnegative, check_positive
+
+from .errors import DeviceValueError
+
+#: Wording of the limit checks: "max_on_s must be a positive number; got nan".
+_LIMIT = "{name} must be {expected}; got {value!r}"
+
+
+def _positive(name: str, value: object) -> None:
+    check_positive(name, value, error=DeviceValueError, message=_LIMIT,
+                   expected="a positive number")
+
+
+def _count(name: str, value: object) -> None:
+    check_int(name, value, minimum=1, error=DeviceValueError, message=_LIMIT,
+              expected="a positive integer")
+
+
 def check_interval(limits: object) -> None:
     """``min_command_interval_s``: the shortest time between two commands a device sends
     (0: no limit). A command sooner than that after the last one sent is not sent; the safe
     state is never limited."""
-    v = getattr(limits, "min_command_interval_s")
-    if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
-        raise ValueError(f"min_command_interval_s must be a number of seconds >= 0; got {v!r}")
+    check_nonnegative("min_command_interval_s", getattr(limits, "min_command_interval_s"),
+                      error=DeviceValueError, message=_LIMIT,
+                      expected="a number of seconds >= 0")
 
 
 __all__ = ["check_interval", "HandLimits", "VibrationLimits", "GloveLimits", "StimulationLimits", "StimulationCommand",
@@ -40,9 +58,7 @@ class HandLimits:
 
     def __post_init__(self) -> None:
         check_interval(self)
-        v = self.max_joint_velocity_rad_s
-        if not (math.isfinite(v) and v > 0):
-            raise ValueError(f"max_joint_velocity_rad_s must be a positive number; got {v!r}")
+        _positive("max_joint_velocity_rad_s", self.max_joint_velocity_rad_s)
 
     def clip_velocity(self, qdot: "np.ndarray | list[float]") -> list[float]:
         """Clip to +-max; non-finite entries (a controller fault) become 0.
@@ -65,8 +81,7 @@ class VibrationLimits:
 
     def __post_init__(self) -> None:
         check_interval(self)
-        if not (math.isfinite(self.max_on_s) and self.max_on_s > 0):
-            raise ValueError(f"max_on_s must be a positive number; got {self.max_on_s!r}")
+        _positive("max_on_s", self.max_on_s)
 
     def with_period(self, period_s: float) -> "VibrationLimits":
         """These limits with the on-time cap no longer than ``period_s`` (a protocol's cue
@@ -89,9 +104,7 @@ class GloveLimits:
 
     def __post_init__(self) -> None:
         check_interval(self)
-        v = self.max_finger_force_n
-        if not (math.isfinite(v) and v > 0):
-            raise ValueError(f"max_finger_force_n must be a positive number; got {v!r}")
+        _positive("max_finger_force_n", self.max_finger_force_n)
 
     def clip_forces(self, forces_n: "list[float]") -> list[float]:
         """Each finger to [0, max]; a non-finite command (a controller fault) becomes 0."""
@@ -130,17 +143,15 @@ class StimulationLimits:
     def __post_init__(self) -> None:
         check_interval(self)
         for name in ("max_current_ma", "max_voltage_v", "max_frequency_hz", "max_duty"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v > 0):
-                raise ValueError(f"{name} must be a positive number; got {v!r}")
+            _positive(name, getattr(self, name))
         if self.max_duty > 1.0:
-            raise ValueError(f"max_duty is a fraction of the cycle (at most 1); got {self.max_duty!r}")
+            raise DeviceValueError(f"max_duty is a fraction of the cycle (at most 1); got "
+                                   f"{self.max_duty!r}")
         if self.max_current_ma > 8.0 or self.max_voltage_v > 20.0 or self.max_frequency_hz > 120.0:
-            raise ValueError("stimulation caps may only be stricter than 8 mA, 20 V and 120 Hz; "
-                             f"got {self.max_current_ma} mA, {self.max_voltage_v} V, "
-                             f"{self.max_frequency_hz} Hz")
-        if not (isinstance(self.n_channels, int) and self.n_channels > 0):
-            raise ValueError(f"n_channels must be a positive integer; got {self.n_channels!r}")
+            raise DeviceValueError("stimulation caps may only be stricter than 8 mA, 20 V and "
+                                   f"120 Hz; got {self.max_current_ma} mA, {self.max_voltage_v} "
+                                   f"V, {self.max_frequency_hz} Hz")
+        _count("n_channels", self.n_channels)
 
     def clip(self, channel: int, frequency_hz: float, duty: float, current_ma: float,
              voltage_v: float) -> StimulationCommand:
@@ -176,9 +187,8 @@ class GripperLimits:
     min_interval_s: float = 0.5
 
     def __post_init__(self) -> None:
-        v = self.min_interval_s
-        if not (math.isfinite(v) and v >= 0):
-            raise ValueError(f"min_interval_s must be a number >= 0; got {v!r}")
+        check_nonnegative("min_interval_s", self.min_interval_s, error=DeviceValueError,
+                          message=_LIMIT, expected="a number >= 0")
 
     def allows(self, t_s: float, last_sent_s: float | None) -> bool:
         """Whether a command at ``t_s`` may be sent after one sent at ``last_sent_s``."""
@@ -200,9 +210,7 @@ class ProstheticHandLimits:
 
     def __post_init__(self) -> None:
         check_interval(self)
-        v = self.max_torque_nm
-        if not (math.isfinite(v) and v > 0):
-            raise ValueError(f"max_torque_nm must be a positive number; got {v!r}")
+        _positive("max_torque_nm", self.max_torque_nm)
 
     def clip_torques(self, torques_nm: "list[float]") -> list[float]:
         """Each motor to [0, max]; a non-finite command becomes 0."""
@@ -224,11 +232,8 @@ class VibrationMotorLimits:
     max_frequency_hz: float = 120.0
 
     def __post_init__(self) -> None:
-        if not (isinstance(self.n_motors, int) and self.n_motors > 0):
-            raise ValueError(f"n_motors must be a positive integer; got {self.n_motors!r}")
-        v = self.max_frequency_hz
-        if not (math.isfinite(v) and v > 0):
-            raise ValueError(f"max_frequency_hz must be a positive number; got {v!r}")
+        _count("n_motors", self.n_motors)
+        _positive("max_frequency_hz", self.max_frequency_hz)
 
     def clip(self, motor: int, frequency_hz: float) -> float:
         """The frequency (Hz) motor ``motor`` may be driven at; 0 is off."""

@@ -44,7 +44,9 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .base import DeviceError
+from handlab.models.checks import check_int
+
+from .errors import DeviceValueError
 
 __all__ = ["LineError", "GloveSample", "LINE_VERSION", "FLEX_RANGE", "FSR_RANGE", "CHANNELS",
            "MAX_LINE_BYTES", "checksum", "format_line", "parse_line", "is_comment",
@@ -71,8 +73,13 @@ _WHAT = {"index": "index flex sensor (ADS1015 12-bit code)",
 _SAMPLE = re.compile(rb"^(S,(\d{1,10}),(\d{1,10}),(-?\d{1,4}),(-?\d{1,4}),(\d{1,4}))\*([0-9A-Fa-f]{2})\Z")
 
 
-class LineError(DeviceError, ValueError):
-    """A smart-glove line does not follow the line protocol."""
+class LineError(DeviceValueError):
+    """A smart-glove line does not follow the line protocol.
+
+    Raised by :func:`parse_line` for a garbled, partial or out-of-range line, and by
+    :func:`format_line` for a value that is not an integer or out of its range. A
+    :class:`~handlab.devices.errors.DeviceValueError`, hence a :class:`ValueError`.
+    """
 
 
 class GloveSample(NamedTuple):
@@ -93,14 +100,15 @@ def checksum(body: bytes) -> int:
     return c
 
 
-def _check_int(name: str, value: object, lo: int | None, hi: int | None) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
-        raise LineError(f"{name} must be an integer; got {value!r}")
-    v = int(value)
-    if (lo is not None and v < lo) or (hi is not None and v > hi):
-        rng = f"{lo} .. {hi}" if hi is not None else f">= {lo}"
-        raise LineError(f"{name} value {v} is out of range; expected {rng}")
-    return v
+def _range_text(lo: int, hi: int | None) -> str:
+    return f"{lo} .. {hi}" if hi is not None else f">= {lo}"
+
+
+def _check_value(name: str, value: object, lo: int, hi: int | None) -> int:
+    """``value`` as an int in ``lo .. hi``, or a LineError in the words of the line protocol."""
+    v = check_int(name, value, error=LineError, message="{name} must be {expected}; got {value!r}")
+    return check_int(name, v, lo, hi, error=LineError, expected=_range_text(lo, hi),
+                     message="{name} value {value} is out of range; expected {expected}")
 
 
 def format_line(seq: int, t_ms: int, index: int, middle: int, fsr: int) -> bytes:
@@ -132,10 +140,10 @@ def format_line(seq: int, t_ms: int, index: int, middle: int, fsr: int) -> bytes
             and 0 <= middle <= 2047 and 0 <= fsr <= 1023):
         body = b"S,%d,%d,%d,%d,%d" % (seq, t_ms, index, middle, fsr)
         return body + b"*%02X\r\n" % checksum(body)
-    vals = [_check_int("seq", seq, 0, None), _check_int("t_ms", t_ms, 0, None)]
+    vals = [_check_value("seq", seq, 0, None), _check_value("t_ms", t_ms, 0, None)]
     for name, v in (("index", index), ("middle", middle), ("fsr", fsr)):
         lo, hi = _RANGES[name]
-        vals.append(_check_int(_WHAT[name], v, lo, hi))
+        vals.append(_check_value(_WHAT[name], v, lo, hi))
     body = ("S," + ",".join(str(v) for v in vals)).encode("ascii")
     return body + b"*%02X\r\n" % checksum(body)
 
@@ -222,9 +230,8 @@ def parse_line(line: bytes | str) -> GloveSample:
         v = int(t)
         lo, hi = _RANGES.get(name, (0, None))
         if v < lo or (hi is not None and v > hi):
-            rng = f"{lo} .. {hi}" if hi is not None else f">= {lo}"
             raise LineError(f"smart-glove line {shown!r}: {what} value {v} is out of range; "
-                            f"expected {rng}")
+                            f"expected {_range_text(lo, hi)}")
         vals.append(v)
     return GloveSample(*vals)
 

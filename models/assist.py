@@ -1,4 +1,4 @@
-"""Assist-as-needed force controller of the soft glove (paper 000, eqs. 5-7; PROTOCOLS.md sec. 1).
+"""Assist-as-needed force controller of the soft glove (paper 000, eqs. 5-7).
 
 The glove supplies what the subject's own grip lacks::
 
@@ -18,7 +18,7 @@ sum of what the fingers actually get. All forces are in newtons and never negati
 can only pull.
 
 Pure computation, no I/O and no clock: the caller feeds one F_EMG per control tick (the
-force estimate of :class:`models.rbf.RBFNetworkRegressor` from the EMG RMS) and sends the
+force estimate of :class:`handlab.models.rbf.RBFNetworkRegressor` from the EMG RMS) and sends the
 command to the glove. The per-device safety caps at the device boundary apply on top of this.
 
 Non-finite F_EMG
@@ -38,12 +38,11 @@ hand: with no valid estimate the right assistance is unknown, and
   the object, which may slip. No force is applied that nobody asked for.
 
 Assistance resumes with the next finite estimate. Values that are not real numbers at all
-(a string, None) are programming errors and raise :class:`~models.signal.ModelError`.
+(a string, None) are programming errors and raise :class:`~handlab.models.errors.ModelError`.
 """
 
 from __future__ import annotations
 
-import difflib
 import logging
 import math
 import numbers
@@ -51,7 +50,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from .signal import ModelError
+from .checks import check_option
+from .errors import ModelError
 
 __all__ = ["GRASPS", "AssistCommand", "AssistController", "split_assist"]
 
@@ -72,15 +72,7 @@ _FINGERS = ("thumb", "index", "middle")
 
 
 def _check_grasp(grasp: Any) -> str:
-    if isinstance(grasp, str) and grasp in _SHARES:
-        return grasp
-    close = difflib.get_close_matches(grasp, GRASPS, n=1) if isinstance(grasp, str) else []
-    hint = f" Did you mean {close[0]!r}?" if close else ""
-    allowed = ", ".join(repr(g) for g in GRASPS)
-    raise ModelError(
-        f"Invalid value for the 'grasp' parameter. Allowed values are {allowed}, but got "
-        f"{grasp!r} instead.{hint}"
-    )
+    return check_option("grasp", grasp, GRASPS)
 
 
 def _check_force(name: str, value: Any, *, positive: bool = False) -> float:

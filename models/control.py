@@ -1,6 +1,6 @@
 """Dead zone, contact-dependent gain and the postural-synergy velocity controller.
 
-Paper 002, section II-D.2, eqs. (5)-(7) (PROTOCOLS.md section 2)::
+Paper 002, section II-D.2, eqs. (5)-(7)::
 
     theta_dot_ref = K_gain S_P alpha_v sigma                                  (5)
     sigma = dead_zone(sigma_input, s1, s2)                                    (6)
@@ -23,7 +23,8 @@ from typing import Any
 
 import numpy as np
 
-from .signal import ModelError, _check_int, _check_positive, _check_real, _did_you_mean
+from .checks import check_finite, check_int, check_nonnegative, check_positive, did_you_mean
+from .errors import ModelError
 
 __all__ = [
     "FINGERS",
@@ -38,7 +39,7 @@ FINGERS: tuple[str, ...] = ("thumb", "index", "middle", "ring", "little")
 
 
 def _check_dead_zone(s1: Any, s2: Any) -> tuple[float, float]:
-    lo, hi = _check_real("s1", s1), _check_real("s2", s2)
+    lo, hi = check_finite("s1", s1), check_finite("s2", s2)
     if not lo < hi:
         raise ModelError(f"dead zone needs s1 < s2, got s1={s1!r}, s2={s2!r}")
     return lo, hi
@@ -81,10 +82,8 @@ def _dead_zone_scalar(x: float, lo: float, hi: float) -> float:
 
 
 def _check_gain_params(k: Any, gamma: Any, f_c: Any) -> tuple[float, float, float]:
-    k_ = _check_real("k", k)
-    if k_ < 0:
-        raise ModelError(f"k must be >= 0, got {k!r}")
-    return k_, _check_positive("gamma", gamma), _check_positive("f_c", f_c)
+    k_ = check_nonnegative("k", k)
+    return k_, check_positive("gamma", gamma), check_positive("f_c", f_c)
 
 
 def contact_gain(
@@ -179,8 +178,8 @@ def default_postural_synergies(
         Closed posture in synergy space, rad.
         ``alpha_v = (alpha_closed - alpha_open) / ||alpha_closed - alpha_open||``.
     """
-    nf = _check_int("n_fingers", n_fingers, 2)
-    nj = _check_int("joints_per_finger", joints_per_finger, 2)
+    nf = check_int("n_fingers", n_fingers, minimum=2)
+    nj = check_int("joints_per_finger", joints_per_finger, minimum=2)
     ones = np.ones(nj)
     flexion = np.ones(nf * nj)
     opposition = np.concatenate([ones] + [-ones / (nf - 1)] * (nf - 1))
@@ -207,8 +206,8 @@ def _check_names(name: str, values: Any, allowed: Sequence[str] | None = None) -
             raise ModelError(f"{name} must contain finger names (str), got {v!r}")
         if allowed is not None and v not in allowed:
             raise ModelError(
-                f"{name} contains {v!r}, which is not one of the fingers {list(allowed)}"
-                f"{_did_you_mean(v, list(allowed))}"
+                f"{name} contains {v!r}, which is not one of the fingers {list(allowed)}."
+                f"{did_you_mean(v, allowed)}"
             )
     if len(set(out)) != len(out):
         raise ModelError(f"{name} must not repeat a finger, got {list(out)}")

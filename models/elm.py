@@ -1,4 +1,4 @@
-"""Extreme learning machine classifier (paper 003, section III; PROTOCOLS.md section 6a).
+"""Extreme learning machine classifier (paper 003, section III).
 
 An ELM is a single-hidden-layer network whose input weights are drawn at random and never
 trained; only the output layer is solved, in closed form:
@@ -23,7 +23,6 @@ ELM outputs are least-squares fits of 0/1 targets, not probabilities, so the cla
 
 from __future__ import annotations
 
-import numbers
 from typing import Any
 
 import numpy as np
@@ -33,7 +32,7 @@ from sklearn.utils import check_random_state
 from sklearn.utils.multiclass import check_classification_targets
 from sklearn.utils.validation import check_is_fitted, validate_data
 
-from .signal import ModelError
+from .checks import check_int, check_nonnegative
 
 __all__ = ["ELMClassifier"]
 
@@ -78,15 +77,9 @@ class ELMClassifier(ClassifierMixin, BaseEstimator):
         self.random_state = random_state
 
     def _validated_params(self) -> tuple[int, float]:
-        k = self.n_hidden
-        if isinstance(k, bool) or not isinstance(k, numbers.Integral) or k < 1:
-            raise ModelError(f"n_hidden must be an integer >= 1, got {k!r}")
-        a = self.alpha
-        if isinstance(a, bool) or not isinstance(a, numbers.Real) or not (
-            np.isfinite(float(a)) and float(a) >= 0
-        ):
-            raise ModelError(f"alpha must be a finite number >= 0, got {a!r}")
-        return int(k), float(a)
+        k = check_int("n_hidden", self.n_hidden, minimum=1)
+        a = check_nonnegative("alpha", self.alpha, expected="a finite number >= 0")
+        return k, a
 
     def _hidden(self, X: np.ndarray) -> np.ndarray:
         """H = sigmoid(X W + b), shape (n_samples, n_hidden)."""

@@ -2,8 +2,8 @@
 
 Six grades, each a stimulation frequency and a PWM duty cycle of a 1 kHz biphasic square
 carrier, code six bands of fingertip force. The paper prints the force unit as N m; the bands
-are kept as printed (PROTOCOLS.md section 5). Pure computation: the device boundary
-(:class:`devices.safety.StimulationLimits`) enforces the current, voltage and frequency caps.
+are kept as printed. Pure computation: the device boundary
+(:class:`handlab.devices.safety.StimulationLimits`) enforces the current, voltage and frequency caps.
 """
 
 from __future__ import annotations
@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from .signal import ModelError
+from .errors import ModelError
 
 __all__ = ["StimulationGrade", "GRADES", "grade", "grade_for_force", "grade_table",
            "GRASP_SPLITS", "split_force"]

@@ -48,7 +48,8 @@ import numpy as np
 from sklearn.base import BaseEstimator, TransformerMixin
 from sklearn.utils.validation import check_is_fitted
 
-from .signal import ModelError, _did_you_mean
+from .checks import check_int, did_you_mean
+from .errors import ModelError
 
 __all__ = [
     "FEATURES",
@@ -79,12 +80,6 @@ DEFAULT_FEATURES: tuple[str, ...] = ("mav", "rms", "wl", "zc", "ssc", "var")
 # --------------------------------------------------------------------------- validation
 
 
-def _check_int(name: str, value: Any, minimum: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < minimum:
-        raise ModelError(f"{name} must be an integer >= {minimum}, got {value!r}")
-    return int(value)
-
-
 def _check_threshold(threshold: Any) -> float:
     if isinstance(threshold, bool) or not isinstance(threshold, numbers.Real):
         raise ModelError(f"threshold must be a real number >= 0, got {threshold!r}")
@@ -105,9 +100,9 @@ def _check_features(features: Any) -> tuple[str, ...]:
         raise ModelError(f"features must name at least one of {', '.join(FEATURES)}; got none")
     for name in names:
         if name not in FEATURES:
-            hint = _did_you_mean(name, FEATURES) if isinstance(name, str) else ""
+            hint = did_you_mean(name, FEATURES) if isinstance(name, str) else ""
             raise ModelError(
-                f"unknown feature {name!r} in features; allowed: {', '.join(FEATURES)}{hint}"
+                f"unknown feature {name!r} in features; allowed: {', '.join(FEATURES)}.{hint}"
             )
     duplicates = sorted({n for n in names if names.count(n) > 1})
     if duplicates:
@@ -155,9 +150,9 @@ def n_windows(n_samples: int, window: int, step: int) -> int:
     int
         ``1 + (n_samples - window) // step`` when ``n_samples >= window``, else 0.
     """
-    n = _check_int("n_samples", n_samples, 0)
-    w = _check_int("window", window, 1)
-    s = _check_int("step", step, 1)
+    n = check_int("n_samples", n_samples, minimum=0)
+    w = check_int("window", window, minimum=1)
+    s = check_int("step", step, minimum=1)
     return 0 if n < w else 1 + (n - w) // s
 
 
@@ -192,8 +187,8 @@ def sliding_windows(x: np.ndarray, window: int, step: int) -> np.ndarray:
     arr = np.asarray(x)
     if arr.ndim != 2:
         raise ModelError(f"x must have shape (n_samples, n_channels), got shape {arr.shape}")
-    w = _check_int("window", window, 1)
-    s = _check_int("step", step, 1)
+    w = check_int("window", window, minimum=1)
+    s = check_int("step", step, minimum=1)
     count = n_windows(arr.shape[0], w, s)
     if count == 0:
         out = np.empty((0, w, arr.shape[1]), dtype=arr.dtype)
@@ -340,7 +335,7 @@ def ar_coefficients(windows: np.ndarray, order: int = 4) -> np.ndarray:
     ndarray, shape (n_windows, order, n_channels)
         ``[:, i - 1, :]`` is ``a_i``, dimensionless; all 0 for a constant window.
     """
-    p = _check_int("ar_order", order, 1)
+    p = check_int("ar_order", order, minimum=1)
     w = _check_windows(windows, p + 1, f"ar with ar_order={p}")
     y = w - w.mean(axis=1, keepdims=True)
     n = y.shape[1]
@@ -376,8 +371,8 @@ def feature_names(features: Sequence[str], n_channels: int, ar_order: int = 4) -
         ``n_channels * len(features)``.
     """
     names = _check_features(features)
-    n_ch = _check_int("n_channels", n_channels, 1)
-    p = _check_int("ar_order", ar_order, 1)
+    n_ch = check_int("n_channels", n_channels, minimum=1)
+    p = check_int("ar_order", ar_order, minimum=1)
     out: list[str] = []
     for f in names:
         blocks = [f"ar{i}" for i in range(1, p + 1)] if f == "ar" else [f]
@@ -411,7 +406,7 @@ def window_features(
     """
     names = _check_features(features)
     thr = _check_threshold(threshold)
-    p = _check_int("ar_order", ar_order, 1)
+    p = check_int("ar_order", ar_order, minimum=1)
     w = _check_windows(windows, _min_window(names, p), f"features {names!r}")
     blocks: list[np.ndarray] = []
     for f in names:
@@ -493,15 +488,16 @@ class EMGFeatures(TransformerMixin, BaseEstimator):
 
     def _validated(self) -> tuple[int, int, tuple[str, ...], float, int]:
         names = _check_features(self.features)
-        p = _check_int("ar_order", self.ar_order, 1)
-        w = _check_int("window", self.window, 1)
+        p = check_int("ar_order", self.ar_order, minimum=1)
+        w = check_int("window", self.window, minimum=1)
         need = _min_window(names, p)
         if w < need:
             raise ModelError(
                 f"window must be >= {need} samples for features {names!r}"
                 f"{f' with ar_order={p}' if 'ar' in names else ''}, got {self.window!r}"
             )
-        return w, _check_int("step", self.step, 1), names, _check_threshold(self.threshold), p
+        step = check_int("step", self.step, minimum=1)
+        return w, step, names, _check_threshold(self.threshold), p
 
     @staticmethod
     def _check_x(X: Any) -> np.ndarray:

@@ -1,6 +1,6 @@
 """Vibrotactile force-error feedback: normalised signal nu (eq. 8) and duty-cycle modulation.
 
-Paper 002, sections II-C and II-D.3 (PROTOCOLS.md section 2). The thumb force norm |f_T|
+Paper 002, sections II-C and II-D.3. The thumb force norm |f_T|
 approximates the grasp's internal force; with ``e = | |f_T| - f_target |``::
 
     nu = 0            if e <= beta
@@ -25,7 +25,8 @@ from typing import Any
 
 import numpy as np
 
-from .signal import ModelError, _check_positive, _check_real
+from .checks import check_finite, check_nonnegative, check_positive
+from .errors import ModelError
 
 __all__ = ["vibrotactile_nu", "error_sign", "VibrotactileLaw", "DutyCycleModulator"]
 
@@ -34,14 +35,11 @@ _BOUNDARY_EPS_S = 1e-9
 
 
 def _check_band(beta_n: Any) -> float:
-    beta = _check_real("beta_n", beta_n)
-    if beta < 0:
-        raise ModelError(f"beta_n must be >= 0, got {beta_n!r}")
-    return beta
+    return check_nonnegative("beta_n", beta_n)
 
 
 def _check_target(target_n: Any) -> float:
-    target = _check_real("target_n", target_n)
+    target = check_finite("target_n", target_n)
     if target < 0:
         raise ModelError(f"target_n must be >= 0 (a force norm), got {target_n!r}")
     return target
@@ -76,7 +74,7 @@ def vibrotactile_nu(
     """
     target = _check_target(target_n)
     beta = _check_band(beta_n)
-    c_norm = _check_positive("c_norm_n", c_norm_n)
+    c_norm = check_positive("c_norm_n", c_norm_n)
     if not c_norm > beta:
         raise ModelError(f"c_norm_n must be > beta_n, got c_norm_n={c_norm_n!r}, beta_n={beta_n!r}")
     if isinstance(force_n, (float, int)) or np.ndim(force_n) == 0:
@@ -110,7 +108,7 @@ def error_sign(force_n: float, target_n: float, beta_n: float = 0.03) -> int:
     """
     target = _check_target(target_n)
     beta = _check_band(beta_n)
-    return _sign_scalar(_check_real("force_n", force_n), target, beta)
+    return _sign_scalar(check_finite("force_n", force_n), target, beta)
 
 
 def _nu_scalar(force: float, target: float, beta: float, c_norm: float) -> float:
@@ -143,7 +141,7 @@ class VibrotactileLaw:
 
     def __init__(self, beta_n: float, c_norm_n: float, sign_band_n: float = 0.0) -> None:
         self.beta_n = _check_band(beta_n)
-        self.c_norm_n = _check_positive("c_norm_n", c_norm_n)
+        self.c_norm_n = check_positive("c_norm_n", c_norm_n)
         if not self.c_norm_n > self.beta_n:
             raise ModelError(f"c_norm_n must be > beta_n, got c_norm_n={c_norm_n!r}, "
                              f"beta_n={beta_n!r}")
@@ -173,7 +171,7 @@ class DutyCycleModulator:
     """
 
     def __init__(self, period_s: float = 1.0) -> None:
-        self._period = _check_positive("period_s", period_s)
+        self._period = check_positive("period_s", period_s)
         self.reset()
 
     @property
@@ -234,7 +232,7 @@ class DutyCycleModulator:
         1e-9 s boundary tolerance); False before the first update and after the on-time,
         until a later update starts the next period.
         """
-        t = _check_real("t_s", t_s)
+        t = check_finite("t_s", t_s)
         if self._t0 is None or self._on_s == 0.0:
             return False
         return self._start_s - _BOUNDARY_EPS_S <= t < self._start_s + self._on_s - _BOUNDARY_EPS_S

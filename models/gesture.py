@@ -20,6 +20,8 @@ from collections.abc import Mapping
 
 import numpy as np
 
+from .errors import ModelError
+
 __all__ = ["majority_vote", "gripper_command"]
 
 
@@ -42,18 +44,18 @@ def majority_vote(labels: np.ndarray, scores: np.ndarray, n_classes: int) -> tup
 
     Raises
     ------
-    ValueError
+    ModelError
         No samples, a label outside 0 .. n_classes - 1, or scores of the wrong shape.
     """
     labels = np.asarray(labels, dtype=int)
     scores = np.asarray(scores, dtype=float)
     if labels.ndim != 1 or len(labels) == 0:
-        raise ValueError(f"labels must be a non-empty 1-D array; got shape {labels.shape}")
+        raise ModelError(f"labels must be a non-empty 1-D array; got shape {labels.shape}")
     if labels.min() < 0 or labels.max() >= n_classes:
-        raise ValueError(f"labels must lie in 0 .. {n_classes - 1}; got {labels.min()} .. "
+        raise ModelError(f"labels must lie in 0 .. {n_classes - 1}; got {labels.min()} .. "
                          f"{labels.max()}")
     if scores.shape != (len(labels), n_classes):
-        raise ValueError(f"scores must have shape {(len(labels), n_classes)}; got "
+        raise ModelError(f"scores must have shape {(len(labels), n_classes)}; got "
                          f"{scores.shape}")
     votes = np.bincount(labels, minlength=n_classes)
     tied = np.flatnonzero(votes == votes.max())

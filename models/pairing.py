@@ -1,4 +1,4 @@
-"""Pair the EMG RMS with the FSR force at the FSR rate (paper 000; PROTOCOLS.md section 1).
+"""Pair the EMG RMS with the FSR force at the FSR rate (paper 000).
 
 The force estimator of the soft-glove study is trained on pairs sampled at the 2 Hz rate of the
 glove's FSRs: for each FSR sample, the RMS of each of the 8 EMG channels (200 Hz Myo) over the
@@ -11,7 +11,7 @@ Window
 The window of an FSR sample at time ``t`` ends at the *last EMG sample with timestamp <= t*
 (an EMG sample stamped exactly ``t`` is included, one stamped later is not: the pair never
 uses EMG from after the force reading) and holds that sample and the ``window - 1`` before it,
-so it is the value :class:`models.signal.StreamingRMS` shows at that moment once it has seen
+so it is the value :class:`handlab.models.signal.StreamingRMS` shows at that moment once it has seen
 ``window`` samples. FSR samples with fewer than ``window`` EMG samples at or before them
 (at the start of the recording) are dropped, so every pair has a complete window.
 
@@ -37,7 +37,8 @@ from typing import Any
 
 import numpy as np
 
-from .signal import ModelError, _check_int
+from .checks import check_int
+from .errors import ModelError
 
 __all__ = ["pair_emg_fsr"]
 
@@ -139,7 +140,7 @@ def pair_emg_fsr(
     >>> X.shape, float(y[0]), t[:2].tolist()                 # t = 0 s has 1 EMG sample: dropped
     ((9, 8), 4.0, [0.5, 1.0])
     """
-    w = _check_int("window", window, 1)
+    w = check_int("window", window, minimum=1)
     lag = None
     if max_lag_s is not None:
         if isinstance(max_lag_s, bool) or not isinstance(max_lag_s, (int, float, np.floating)) \

@@ -82,6 +82,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from .errors import ModelError
+
 if TYPE_CHECKING:                      # scikit-learn is imported by the functions that fit
     from sklearn.svm import SVC
 
@@ -126,7 +128,7 @@ SVM_GAMMA_EXPONENTS: tuple[int, ...] = tuple(range(-4, 3))
 #: groups) and 600 // 40 = 15 to each cell of clustering II (ten patterns x four groups), i.e.
 #: 45 to 48 training samples per pattern in each leave-one-group-out fold. The search is most
 #: of a session's computing time (49 pairs x 4 folds x 2 clusterings); 600 keeps a simulated
-#: session above 100 x real time. ``protocols.schema.MotionPatternSvmTrial`` takes its
+#: session above 100 x real time. ``handlab.protocols.kinds.patterns.MotionPatternSvmTrial`` takes its
 #: default from here.
 SEARCH_MAX_SAMPLES = 600
 #: Default number of training samples the chosen SVM is fitted on, spread evenly over the
@@ -165,8 +167,14 @@ PATTERN_NUMBERS: tuple[int, ...] = tuple(PATTERNS)
 _BY_STATE = {s: n for n, s in PATTERNS.items()}
 
 
-class PatternError(ValueError):
-    """Bad input to the motion-pattern functions."""
+class PatternError(ModelError):
+    """Bad input to the motion-pattern functions.
+
+    Raised by :func:`pattern_state`, :func:`pattern_number`, :func:`split_recording`,
+    :func:`fit_pattern_svm` and :func:`success_ratios` when a pattern number, a recording, a
+    threshold or a label array is not what they expect; the message names the parameter and
+    the bad value. A :class:`~handlab.models.errors.ModelError`, hence a :class:`ValueError`.
+    """
 
 
 def pattern_state(number: int) -> tuple[int, int, int]:

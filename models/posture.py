@@ -1,4 +1,4 @@
-"""IMU posture compensation of the EMG envelope (paper 004, sec. IV-A, eqs. 2-3; PROTOCOLS.md 4).
+"""IMU posture compensation of the EMG envelope (paper 004, sec. IV-A, eqs. 2-3).
 
 Gravity loads the forearm muscles differently when the forearm is vertical or horizontal, so
 the rest-phase MAV of some channels rises with the forearm angle and the relaxed hand drifts
@@ -40,7 +40,8 @@ from typing import Any
 
 import numpy as np
 
-from .signal import ModelError, _did_you_mean
+from .checks import did_you_mean
+from .errors import ModelError
 
 __all__ = ["FORMS", "PostureCompensator", "forearm_angle", "forearm_angle_one"]
 
@@ -251,9 +252,9 @@ class PostureCompensator:
 
     def _set_means(self, mu0: np.ndarray, mu1: np.ndarray) -> PostureCompensator:
         if not (isinstance(self.form, str) and self.form in FORMS):
-            hint = _did_you_mean(self.form, FORMS) if isinstance(self.form, str) else ""
+            hint = did_you_mean(self.form, FORMS) if isinstance(self.form, str) else ""
             raise ModelError(
-                f"form must be one of 'offset', 'printed', got {self.form!r}{hint}"
+                f"form must be one of 'offset', 'printed', got {self.form!r}.{hint}"
             )
         if self.form == "offset":
             coef = mu1 - mu0

@@ -1,4 +1,4 @@
-"""Gaussian RBF network regressor and the paper's BP network (paper 000; PROTOCOLS.md section 1).
+"""Gaussian RBF network regressor and the paper's BP network (paper 000).
 
 The force estimator of the soft-glove study maps the 8-channel EMG RMS ``E`` to the total
 fingertip force ``F_EMG`` (newtons) with one hidden layer of ``N = 60`` Gaussian nodes
@@ -59,7 +59,8 @@ from sklearn.utils import check_random_state
 from sklearn.utils.validation import check_is_fitted, validate_data
 from threadpoolctl import threadpool_limits
 
-from .signal import ModelError, _did_you_mean
+from .checks import check_int, check_range, did_you_mean
+from .errors import ModelError
 
 __all__ = ["RBFNetworkRegressor", "make_bp_network"]
 
@@ -287,29 +288,6 @@ def _adam_train(
             float(best), n_iter, converged)
 
 
-# --------------------------------------------------------------------------- validation
-
-
-def _check_int_param(name: str, value: Any, minimum: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < minimum:
-        raise ModelError(f"{name} must be an integer >= {minimum}, got {value!r}")
-    return int(value)
-
-
-def _check_float_param(name: str, value: Any, low: float, high: float, *, low_open: bool,
-                       high_open: bool) -> float:
-    ok = not isinstance(value, bool) and isinstance(value, numbers.Real)
-    out = float(value) if ok else math.nan
-    if ok and math.isfinite(out):
-        ok = (out > low if low_open else out >= low) and (out < high if high_open else out <= high)
-    else:
-        ok = False
-    if not ok:
-        lb, hb = "(" if low_open else "[", ")" if high_open else "]"
-        raise ModelError(f"{name} must be a number in {lb}{low:g}, {high:g}{hb}, got {value!r}")
-    return out
-
-
 # --------------------------------------------------------------------------- estimator
 
 
@@ -423,16 +401,14 @@ class RBFNetworkRegressor(RegressorMixin, BaseEstimator):
     # ----------------------------------------------------------------------- validation
     def _validated_params(self) -> dict[str, Any]:
         out: dict[str, Any] = {
-            "n_centers": _check_int_param("n_centers", self.n_centers, 1),
-            "max_iter": _check_int_param("max_iter", self.max_iter, 1),
-            "n_iter_no_change": _check_int_param("n_iter_no_change", self.n_iter_no_change, 1),
-            "learning_rate": _check_float_param("learning_rate", self.learning_rate, 0.0,
-                                                math.inf, low_open=True, high_open=True),
-            "tol": _check_float_param("tol", self.tol, 0.0, math.inf, low_open=False,
-                                      high_open=True),
-            "validation_fraction": _check_float_param(
-                "validation_fraction", self.validation_fraction, 0.0, 1.0, low_open=True,
-                high_open=True),
+            "n_centers": check_int("n_centers", self.n_centers, minimum=1),
+            "max_iter": check_int("max_iter", self.max_iter, minimum=1),
+            "n_iter_no_change": check_int("n_iter_no_change", self.n_iter_no_change, minimum=1),
+            "learning_rate": check_range("learning_rate", self.learning_rate, 0.0, math.inf,
+                                         low_open=True, high_open=True),
+            "tol": check_range("tol", self.tol, 0.0, math.inf, high_open=True),
+            "validation_fraction": check_range("validation_fraction", self.validation_fraction,
+                                               0.0, 1.0, low_open=True, high_open=True),
         }
         batch = self.batch_size
         if batch is not None and (
@@ -455,7 +431,7 @@ class RBFNetworkRegressor(RegressorMixin, BaseEstimator):
         ----------
         X : array_like, shape (n_samples, n_features)
             Inputs, e.g. the 8-channel EMG RMS paired with the FSR force
-            (:func:`models.pairing.pair_emg_fsr`). At least 2 samples (3 with early stopping).
+            (:func:`handlab.models.pairing.pair_emg_fsr`). At least 2 samples (3 with early stopping).
         y : array_like, shape (n_samples,)
             Target, e.g. F_FSR in newtons.
 
@@ -643,7 +619,7 @@ def make_bp_network(random_state: Any = None, **kw: Any) -> Pipeline:
     Not reproduced: the paper's other description of "two hidden layers and each hidden layer
     contains twenty nodes", ReLU, "the output nodes employ the softmax activation function".
     A softmax over a single output is the constant 1, so that network could not estimate a
-    force at all: it is an error in the paper (PROTOCOLS.md section 1).
+    force at all: it is an error in the paper.
 
     Parameters
     ----------
@@ -676,8 +652,8 @@ def make_bp_network(random_state: Any = None, **kw: Any) -> Pipeline:
     for key in kw:
         if key not in allowed:
             raise ModelError(
-                f"make_bp_network: unknown MLPRegressor parameter {key!r}"
-                f"{_did_you_mean(key, allowed)}"
+                f"make_bp_network: unknown MLPRegressor parameter {key!r}."
+                f"{did_you_mean(key, allowed)}"
             )
     mlp = MLPRegressor(**{**_BP_DEFAULTS, **kw, "random_state": random_state})
     return Pipeline([("scaler", StandardScaler()), ("mlp", mlp)])

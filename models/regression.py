@@ -1,6 +1,6 @@
 """Supervised-NMF and NMF+LR decoders: EMG MAV -> movement activations -> 2-D control signal.
 
-Paper 004, sec. IV-B and IV-C, eqs. (5)-(10); PROTOCOLS.md section 3. Notation of the paper
+Paper 004, sec. IV-B and IV-C, eqs. (5)-(10). Notation of the paper
 (samples as columns) and of this module (samples as rows, scikit-learn convention):
 
 ===============  ==================  ===========================================
@@ -40,7 +40,7 @@ inverse of the normal matrix, whose condition number is the square of Z's). B ma
 either sign: this is what lets NMF+LR subtract an antagonist's co-activation, which the
 non-negative S cannot, so that full-intensity movements reach the range limits (+-1). When
 ``Z Z^T`` is singular (two movements' activation estimates are proportional, e.g. identical
-prompts or identical rows of S) the fit stops with a :class:`~models.signal.ModelError`
+prompts or identical rows of S) the fit stops with a :class:`~handlab.models.errors.ModelError`
 unless a ridge penalty ``alpha > 0`` is given: ``B = (Z Z^T + alpha I)^-1 Z A^T``.
 ``W = B^T S`` is precomputed, so the per-sample cost equals that of NMF.
 
@@ -68,7 +68,8 @@ from sklearn.metrics import r2_score
 from sklearn.utils import Tags
 from sklearn.utils.validation import check_is_fitted, check_non_negative, validate_data
 
-from .signal import ModelError
+from .checks import check_nonnegative
+from .errors import ModelError
 
 __all__ = [
     "NMFLRDecoder",
@@ -469,13 +470,7 @@ class NMFLRDecoder(_ActivationDecoder):
             ``alpha=0``) a singular ``S U U^T S^T``.
         """
         alpha = self.alpha
-        if (
-            isinstance(alpha, bool)
-            or not isinstance(alpha, numbers.Real)
-            or not np.isfinite(alpha)
-            or alpha < 0
-        ):
-            raise ModelError(f"alpha must be a finite number >= 0, got {alpha!r}")
+        check_nonnegative("alpha", alpha, expected="a finite number >= 0")
         X, Y, m = self._validate_fit_data(X, y)
         S = self._fit_nmf(X, Y, m)
         Z = X @ S.T  # (T, m): (S U)^T, the NMF activation estimates

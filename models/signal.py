@@ -5,7 +5,7 @@ object carries its state between blocks, does constant work per sample, and retu
 same numbers (to rounding, ~1e-12 for signals of order 1) as the matching offline function
 applied to the whole recording, whatever the block sizes (empty blocks included).
 
-The chain of paper 002 (PROTOCOLS.md section 2) is::
+The chain of paper 002 is::
 
     chain_from_steps([{"kind": "notch", "freq_hz": 50},
                       {"kind": "highpass", "cutoff_hz": 20},
@@ -23,9 +23,6 @@ numbers, slower.
 
 from __future__ import annotations
 
-import difflib
-import math
-import numbers
 from collections.abc import Callable, Mapping, Sequence
 from types import MappingProxyType
 from typing import Any
@@ -33,8 +30,10 @@ from typing import Any
 import numpy as np
 from scipy import signal as _sps
 
+from .checks import check_finite, check_int, check_positive, did_you_mean
+from .errors import ModelError
+
 __all__ = [
-    "ModelError",
     "design_notch",
     "design_highpass",
     "design_lowpass",
@@ -50,45 +49,11 @@ __all__ = [
 ]
 
 
-class ModelError(ValueError):
-    """Invalid parameter or input for a computation in :mod:`models`."""
-
-
 # --------------------------------------------------------------------------- validation
 
 
-def _check_real(name: str, value: Any) -> float:
-    """Return ``value`` as a finite float or raise :class:`ModelError`."""
-    if isinstance(value, float) or type(value) is int:  # fast path (per-tick callers)
-        out = float(value)
-    elif isinstance(value, bool) or not isinstance(value, numbers.Real):
-        raise ModelError(f"{name} must be a real number, got {value!r}")
-    else:
-        out = float(value)
-    if not math.isfinite(out):
-        raise ModelError(f"{name} must be finite, got {value!r}")
-    return out
-
-
-def _check_positive(name: str, value: Any) -> float:
-    out = _check_real(name, value)
-    if out <= 0:
-        raise ModelError(f"{name} must be > 0, got {value!r}")
-    return out
-
-
-def _check_int(name: str, value: Any, minimum: int) -> int:
-    """Return ``value`` as an int >= ``minimum`` (bools and non-integral floats refused)."""
-    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
-        raise ModelError(f"{name} must be an integer >= {minimum}, got {value!r}")
-    out = int(value)
-    if out < minimum:
-        raise ModelError(f"{name} must be an integer >= {minimum}, got {value!r}")
-    return out
-
-
 def _check_frequency(name: str, freq_hz: Any, fs_hz: float) -> float:
-    freq = _check_real(name, freq_hz)
+    freq = check_finite(name, freq_hz)
     if not 0.0 < freq < fs_hz / 2.0:
         raise ModelError(
             f"{name} must be in (0, fs_hz/2) = (0, {fs_hz / 2.0:g}) Hz, got {freq_hz!r}"
@@ -104,11 +69,6 @@ def _check_block(block: Any, n_channels: int, name: str = "block") -> np.ndarray
             f"{name} must have shape (n_samples, {n_channels}), got shape {x.shape}"
         )
     return x
-
-
-def _did_you_mean(value: str, options: Sequence[str]) -> str:
-    close = difflib.get_close_matches(value, options, n=1)
-    return f"; did you mean {close[0]!r}?" if close else ""
 
 
 # --------------------------------------------------------------------------- design
@@ -131,9 +91,9 @@ def design_notch(freq_hz: float, fs_hz: float, quality: float = 30.0) -> np.ndar
     sos : ndarray, shape (1, 6)
         ``[b0, b1, b2, 1, a1, a2]``.
     """
-    fs = _check_positive("fs_hz", fs_hz)
+    fs = check_positive("fs_hz", fs_hz)
     freq = _check_frequency("freq_hz", freq_hz, fs)
-    q = _check_positive("quality", quality)
+    q = check_positive("quality", quality)
     b, a = _sps.iirnotch(freq, q, fs=fs)
     return np.ascontiguousarray(np.concatenate([b / a[0], a / a[0]])[None, :])
 
@@ -159,9 +119,9 @@ def design_highpass(cutoff_hz: float, fs_hz: float, order: int = 4) -> np.ndarra
     -------
     sos : ndarray, shape (ceil(order / 2), 6)
     """
-    fs = _check_positive("fs_hz", fs_hz)
+    fs = check_positive("fs_hz", fs_hz)
     cutoff = _check_frequency("cutoff_hz", cutoff_hz, fs)
-    n = _check_int("order", order, 1)
+    n = check_int("order", order, minimum=1)
     return _design_butter("highpass", cutoff, fs, n)
 
 
@@ -181,9 +141,9 @@ def design_lowpass(cutoff_hz: float, fs_hz: float, order: int = 4) -> np.ndarray
     -------
     sos : ndarray, shape (ceil(order / 2), 6)
     """
-    fs = _check_positive("fs_hz", fs_hz)
+    fs = check_positive("fs_hz", fs_hz)
     cutoff = _check_frequency("cutoff_hz", cutoff_hz, fs)
-    n = _check_int("order", order, 1)
+    n = check_int("order", order, minimum=1)
     return _design_butter("lowpass", cutoff, fs, n)
 
 
@@ -204,12 +164,12 @@ def design_bandpass(low_hz: float, high_hz: float, fs_hz: float, order: int = 4)
     -------
     sos : ndarray, shape (order, 6)
     """
-    fs = _check_positive("fs_hz", fs_hz)
+    fs = check_positive("fs_hz", fs_hz)
     low = _check_frequency("low_hz", low_hz, fs)
     high = _check_frequency("high_hz", high_hz, fs)
     if not low < high:
         raise ModelError(f"low_hz must be < high_hz, got low_hz={low_hz!r}, high_hz={high_hz!r}")
-    n = _check_int("order", order, 1)
+    n = check_int("order", order, minimum=1)
     return _design_butter("bandpass", [low, high], fs, n)
 
 
@@ -279,7 +239,7 @@ class StreamingSOS:
 
     def __init__(self, sos: np.ndarray, n_channels: int) -> None:
         self._sos = _check_sos(sos)
-        self._n_channels = _check_int("n_channels", n_channels, 1)
+        self._n_channels = check_int("n_channels", n_channels, minimum=1)
         self._kernel = _SOSFILT_KERNEL
         self.reset()
 
@@ -338,7 +298,7 @@ def _check_window_input(x: Any, window: Any) -> tuple[np.ndarray, int]:
     arr = np.asarray(x, dtype=np.float64)
     if arr.ndim != 2:
         raise ModelError(f"x must have shape (n_samples, n_channels), got shape {arr.shape}")
-    return arr, _check_int("window", window, 1)
+    return arr, check_int("window", window, minimum=1)
 
 
 def _window_sum_offline(v: np.ndarray, window: int) -> np.ndarray:
@@ -405,8 +365,8 @@ class _StreamingWindow:
     """
 
     def __init__(self, window: int, n_channels: int) -> None:
-        self._window = _check_int("window", window, 1)
-        self._n_channels = _check_int("n_channels", n_channels, 1)
+        self._window = check_int("window", window, minimum=1)
+        self._n_channels = check_int("n_channels", n_channels, minimum=1)
         # 0-d arrays: multiplying by them is cheaper than by Python floats (~0.5 us/op)
         self._inv_window = np.array(1.0 / self._window)
         self._inv_sqrt_window = np.array(1.0 / np.sqrt(self._window))
@@ -604,10 +564,10 @@ def _normalise_step(index: int, step: Any) -> tuple[str, dict[str, Any]]:
         )
     kind = step["kind"]
     if kind not in STEP_KINDS:
-        hint = _did_you_mean(kind, list(STEP_KINDS)) if isinstance(kind, str) else ""
+        hint = did_you_mean(kind, STEP_KINDS) if isinstance(kind, str) else ""
         raise ModelError(
             f"unknown signal step kind {kind!r} in {where}; expected one of "
-            f"{', '.join(repr(k) for k in STEP_KINDS)}{hint}"
+            f"{', '.join(repr(k) for k in STEP_KINDS)}.{hint}"
         )
     required, optional = STEP_KINDS[kind]
     allowed = (*required, *optional)
@@ -616,8 +576,8 @@ def _normalise_step(index: int, step: Any) -> tuple[str, dict[str, Any]]:
         if key not in allowed:
             expected = ", ".join(repr(a) for a in allowed) if allowed else "no parameters"
             raise ModelError(
-                f"{where} ({kind!r}): unknown parameter {key!r}; expected {expected}"
-                f"{_did_you_mean(str(key), list(allowed))}"
+                f"{where} ({kind!r}): unknown parameter {key!r}; expected {expected}."
+                f"{did_you_mean(key, allowed)}"
             )
     for key in required:
         if key not in params:
@@ -633,8 +593,8 @@ def _window_samples(where: str, params: Mapping[str, Any], fs_hz: float) -> int:
             f"window_s={window_s!r}, window_samples={window_samples!r}"
         )
     if window_samples is not None:
-        return _check_int(f"{where}: window_samples", window_samples, 1)
-    seconds = _check_positive(f"{where}: window_s", window_s)
+        return check_int(f"{where}: window_samples", window_samples, minimum=1)
+    seconds = check_positive(f"{where}: window_s", window_s)
     n = int(round(seconds * fs_hz))
     if n < 1:
         raise ModelError(
@@ -691,8 +651,8 @@ class SignalChain:
     """
 
     def __init__(self, steps: Sequence[Mapping[str, Any]], fs_hz: float, n_channels: int) -> None:
-        self._fs_hz = _check_positive("fs_hz", fs_hz)
-        self._n_channels = _check_int("n_channels", n_channels, 1)
+        self._fs_hz = check_positive("fs_hz", fs_hz)
+        self._n_channels = check_int("n_channels", n_channels, minimum=1)
         if isinstance(steps, (str, bytes, Mapping)) or not isinstance(steps, Sequence):
             raise ModelError(f"steps must be a list of step dicts, got {steps!r}")
         self._steps: list[dict[str, Any]] = []
@@ -733,7 +693,7 @@ class SignalChain:
             return cls(window, self._n_channels), {"window_samples": window}
         if kind == "abs":
             return _AbsStage(self._n_channels), params
-        factor = _check_real("factor", params["factor"])
+        factor = check_finite("factor", params["factor"])
         return _ScaleStage(factor, self._n_channels), {"factor": factor}
 
     @property

@@ -1,6 +1,6 @@
 """NMF muscle-synergy myocontrol: EMG envelope -> neural drives -> hand closure level.
 
-Paper 002 (section II-D.1, eqs. 3-4; PROTOCOLS.md section 2). A calibration recording in
+Paper 002 (section II-D.1, eqs. 3-4). A calibration recording in
 which the subject opens and closes the hand fully twice gives the EMG envelope
 ``E_offline`` (n_channels x n). Non-negative matrix factorisation ``E_offline ~= S_M U``
 gives the muscle-synergy matrix ``S_M`` (n_channels x n_synergies). Online,
@@ -22,7 +22,6 @@ the printed sign would close the hand on extension. ``closing="flexor"`` (defaul
 
 from __future__ import annotations
 
-import numbers
 from typing import Any
 
 import numpy as np
@@ -32,7 +31,8 @@ from sklearn.exceptions import NotFittedError
 from sklearn.utils import Tags
 from sklearn.utils.validation import check_is_fitted, check_non_negative, validate_data
 
-from .signal import ModelError, _did_you_mean
+from .checks import check_int, did_you_mean
+from .errors import ModelError
 
 __all__ = ["SynergyDecoder"]
 
@@ -188,13 +188,11 @@ class SynergyDecoder(TransformerMixin, BaseEstimator):
     # ----------------------------------------------------------------------- validation
     def _validated_params(self, n_features: int) -> tuple[float, float]:
         """Check the hyper-parameters against the data; return the sigma range."""
-        k = self.n_synergies
-        if isinstance(k, bool) or not isinstance(k, numbers.Integral) or k < 2:
-            raise ModelError(f"n_synergies must be an integer >= 2 (u_e and u_f), got {k!r}")
+        k = check_int("n_synergies", self.n_synergies, minimum=2,
+                      message="{name} must be {expected} (u_e and u_f), got {value!r}")
         for name in ("flexor_channel", "extensor_channel"):
-            ch = getattr(self, name)
-            if isinstance(ch, bool) or not isinstance(ch, numbers.Integral) or ch < 0:
-                raise ModelError(f"{name} must be a non-negative integer, got {ch!r}")
+            check_int(name, getattr(self, name), minimum=0,
+                      message="{name} must be a non-negative integer, got {value!r}")
         if self.flexor_channel == self.extensor_channel:
             raise ModelError(
                 f"flexor_channel and extensor_channel must differ, both are {self.flexor_channel!r}"
@@ -217,9 +215,9 @@ class SynergyDecoder(TransformerMixin, BaseEstimator):
             )
         if self.closing not in _CLOSING_OPTIONS:
             is_str = isinstance(self.closing, str)
-            hint = _did_you_mean(self.closing, _CLOSING_OPTIONS) if is_str else ""
+            hint = did_you_mean(self.closing, _CLOSING_OPTIONS) if is_str else ""
             raise ModelError(
-                f"closing must be one of 'flexor', 'extensor', got {self.closing!r}{hint}"
+                f"closing must be one of 'flexor', 'extensor', got {self.closing!r}.{hint}"
             )
         try:
             low, high = (float(v) for v in self.sigma_range)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass, field
-from typing import Any, Protocol as TypingProtocol
+from typing import TYPE_CHECKING, Any, Protocol as TypingProtocol
 
 import numpy as np
 
@@ -12,7 +12,9 @@ from handlab.devices.base import Device
 from handlab.devices.clock import Clock
 
 from .plan import PlanEntry
-from .schema import Protocol
+
+if TYPE_CHECKING:
+    from .schema.protocol import Protocol
 
 __all__ = ["Prompter", "ModelStore", "Rig", "Recorder", "TrialContext", "TrialFailed",
            "EmergencyStopped"]

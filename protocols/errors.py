@@ -2,15 +2,24 @@
 
 from __future__ import annotations
 
-import difflib
-from collections.abc import Iterable, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 
+from handlab.models.checks import did_you_mean
+from handlab.models.errors import HandlabError
+
+# did_you_mean lives in handlab.models.checks; it is re-exported here for the loaders
 __all__ = ["ProtocolError", "format_key_path", "did_you_mean"]
 
 
-class ProtocolError(ValueError):
+class ProtocolError(HandlabError, ValueError):
     """A protocol or session script is not valid.
+
+    Raised by the protocol loader and by :func:`handlab.sessions.schema.load_session` when a
+    file is missing, is not TOML, has an unknown or missing key, a value of the wrong type or
+    out of range, or names something (a role, a trial kind, a block) that does not exist; and
+    by the trial kinds' registry for an unknown kind. The message names the key path, the bad
+    value and what was expected, after the file when the file is known.
 
     Parameters
     ----------
@@ -37,8 +46,3 @@ def format_key_path(loc: Sequence[str | int]) -> str:
             out += f".{part}" if out else str(part)
     return out or "(top level)"
 
-
-def did_you_mean(word: str, choices: Iterable[str]) -> str:
-    """Return ``" Did you mean 'x'?"`` for the nearest choice, or ``""``."""
-    match = difflib.get_close_matches(str(word), list(choices), n=1, cutoff=0.6)
-    return f" Did you mean '{match[0]}'?" if match else ""

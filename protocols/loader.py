@@ -6,6 +6,7 @@ import hashlib
 import tomllib
 import types
 import typing
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TypeVar
@@ -13,10 +14,9 @@ from typing import Any, TypeVar
 from pydantic import BaseModel, ValidationError
 
 from .errors import ProtocolError, did_you_mean, format_key_path
-from .schema import (ESF_CONDITIONS, TRIAL_KINDS, AssistGraspTrial, EsfGraspTrial,
-                     EstimatorCalibrationTrial, GestureCalibrationTrial, GestureTrial,
-                     GraspEstimateTrial, HoldPostureTrial, Protocol, ReachTargetTrial,
-                     ReferenceForceTrial, ScreenGuidedCalibrationTrial, TrackForceLevelsTrial)
+from .kinds import kind_for, metrics_for
+from .schema.protocol import SECTIONS, TRIAL_KINDS, Protocol
+from .worlds import WORLDS
 
 __all__ = ["LoadedProtocol", "read_toml", "validate_model", "load_protocol", "parse_protocol"]
 
@@ -177,239 +177,84 @@ def validate_model(model: type[M], data: dict[str, Any], path: str | Path) -> M:
         raise ProtocolError(head, path) from None
 
 
-def _need_role(p: Protocol, key: str, role: str, kind: str, path: str | Path) -> None:
-    """``key`` names ``role``: it must be declared under [roles] and be a ``kind`` role."""
-    roles = p.roles
-    if role not in roles:
-        raise ProtocolError(
-            f"{key}: role '{role}' is not declared under [roles]; declared roles: "
-            f"{', '.join(roles)}.{did_you_mean(role, roles)}", path)
-    if roles[role].kind != kind:
-        raise ProtocolError(
-            f"{key}: role '{role}' is a '{roles[role].kind}' role; expected a '{kind}' role", path)
-
-
 def _cross_check(p: Protocol, path: str | Path) -> None:
+    """Checks across sections; raise the first problem found as a :class:`ProtocolError`."""
+    for problem in _problems(p):
+        raise ProtocolError(problem, path)
+
+
+def _problems(p: Protocol) -> Iterator[str]:
     roles = p.roles
-
-    def need_role(key: str, role: str, kind: str) -> None:
-        _need_role(p, key, role, kind, path)
-
     for name in p.signal:
         if name not in roles:
-            raise ProtocolError(
-                f"signal.{name}: no role '{name}' under [roles]; declared roles: "
-                f"{', '.join(roles)}.{did_you_mean(name, roles)}", path)
-    if p.decoder is not None:
-        need_role("decoder.input", p.decoder.input, "emg")
-        n = roles[p.decoder.input].channels
-        for attr in ("flexor_channel", "extensor_channel"):
-            if getattr(p.decoder, attr) >= n:
-                raise ProtocolError(
-                    f"decoder.{attr}: channel {getattr(p.decoder, attr)} does not exist; role "
-                    f"'{p.decoder.input}' has {n} channels (0..{n - 1})", path)
-    if p.controller is not None:
-        need_role("controller.output", p.controller.output, "hand")
-    if p.feedback is not None:
-        need_role("feedback.actuator", p.feedback.actuator, "vibrotactile")
-        if p.feedback.display is not None:
-            need_role("feedback.display", p.feedback.display, "display")
-    for name, dec in p.decoders.items():
-        need_role(f"decoders.{name}.input", dec.input, "emg")
-    if p.compensation is not None:
-        need_role("compensation.imu", p.compensation.imu, "imu")
-    if p.estimator is not None:
-        need_role("estimator.input", p.estimator.input, "emg")
-    if p.assist is not None:
-        need_role("assist.output", p.assist.output, "glove")
-    _check_gesture(p, path)
-    _check_esf(p, path)
+            yield (f"signal.{name}: no role '{name}' under [roles]; declared roles: "
+                   f"{', '.join(roles)}.{did_you_mean(name, roles)}")
+    for section in SECTIONS:
+        value = getattr(p, section)
+        items = value.items() if isinstance(value, dict) else [(None, value)]
+        for sub, spec in items:
+            if spec is not None:
+                yield from spec.problems(p, section if sub is None else f"{section}.{sub}")
     ids = [b.id for b in p.blocks]
     for i, b in enumerate(p.blocks):
         if ids.count(b.id) > 1:
-            raise ProtocolError(f"blocks[{i}].id: block id '{b.id}' is used twice", path)
-        if "object" in b.factors:
-            for j, obj in enumerate(b.factors["object"]):
-                if str(obj) not in p.objects:
-                    raise ProtocolError(
-                        f"blocks[{i}].factors.object[{j}]: unknown object {obj!r}; objects declared "
-                        f"under [objects]: {', '.join(p.objects) or 'none'}."
-                        f"{did_you_mean(str(obj), p.objects)}", path)
-        for j, dec in enumerate(b.factors.get("decoder", [])):
-            if str(dec) not in p.decoders:
-                raise ProtocolError(
-                    f"blocks[{i}].factors.decoder[{j}]: unknown decoder {dec!r}; decoders "
-                    f"declared under [decoders]: {', '.join(p.decoders) or 'none'}."
-                    f"{did_you_mean(str(dec), p.decoders)}", path)
-        for j, comp in enumerate(b.factors.get("compensation", [])):
-            if comp not in ("on", "off"):
-                raise ProtocolError(f"blocks[{i}].factors.compensation[{j}]: {comp!r} is not "
-                                    "'on' or 'off'", path)
-            if comp == "on" and p.compensation is None:
-                raise ProtocolError(f"blocks[{i}].factors.compensation[{j}]: compensation 'on' "
-                                    "needs a [compensation] section", path)
+            yield f"blocks[{i}].id: block id '{b.id}' is used twice"
+        for j, obj in enumerate(b.factors.get("object", [])):
+            if str(obj) not in p.objects:
+                yield (f"blocks[{i}].factors.object[{j}]: unknown object {obj!r}; objects "
+                       f"declared under [objects]: {', '.join(p.objects) or 'none'}."
+                       f"{did_you_mean(str(obj), p.objects)}")
         for j, t in enumerate(b.trials):
-            key = f"blocks[{i}].trials[{j}]"
-            if isinstance(t, (ReachTargetTrial, HoldPostureTrial)):
-                _check_named(key, t.kind, "decoder", t.decoder, b.factors, p.decoders, path)
-                if t.compensation == "on" and p.compensation is None:
-                    raise ProtocolError(f"{key}.compensation: 'on' needs a [compensation] "
-                                        "section", path)
-            if isinstance(t, ReachTargetTrial) and t.distance is None \
-                    and "distance" not in b.factors:
-                raise ProtocolError(f"{key}.distance: a reach-target trial needs a distance, "
-                                    "as its 'distance' key or as a block factor", path)
-            if isinstance(t, (EstimatorCalibrationTrial, GraspEstimateTrial,
-                              ReferenceForceTrial, AssistGraspTrial)):
-                _check_named(key, t.kind, "object", t.object, b.factors, p.objects, path)
-                if p.estimator is None:
-                    raise ProtocolError(f"{key}: a {t.kind} trial needs an [estimator] section",
-                                        path)
-                if isinstance(t, AssistGraspTrial) and p.assist is None:
-                    raise ProtocolError(f"{key}: an aan-grasp trial needs an [assist] section",
-                                        path)
-                if isinstance(t, EstimatorCalibrationTrial):
-                    rate = next((r.fsr_rate_hz for r in roles.values() if r.kind == "glove"),
-                                None)
-                    if rate is not None and t.n_train + t.n_holdout > t.duration_s * rate:
-                        raise ProtocolError(
-                            f"{key}.n_train: {t.n_train} + n_holdout {t.n_holdout} pairs need "
-                            f"{(t.n_train + t.n_holdout) / rate:g} s at the FSR rate of "
-                            f"{rate:g} Hz; duration_s is {t.duration_s:g}", path)
-            if isinstance(t, ScreenGuidedCalibrationTrial) and not p.decoders:
-                raise ProtocolError(f"{key}: a screen-guided-calibration trial needs decoders "
-                                    "under [decoders] to fit", path)
-            if t.kind in ("motion-pattern-calibration", "motion-pattern-svm"):
-                for need in ("emg", "display"):
-                    if not any(r.kind == need for r in roles.values()):
-                        raise ProtocolError(f"{key}: a {t.kind} trial needs a '{need}' role "
-                                            "under [roles]", path)
-                if t.kind == "motion-pattern-calibration" and t.group is None \
-                        and "group" not in b.factors:
-                    raise ProtocolError(f"{key}.group: a motion-pattern-calibration trial needs "
-                                        "a group, either as its 'group' key or as a block "
-                                        "factor 'group'", path)
-                if t.kind == "motion-pattern-svm" and "group" not in b.factors:
-                    recorded = {u.group for u in b.trials
-                                if u.kind == "motion-pattern-calibration"}
-                    missing = [g for g in [*t.train_groups, t.proof_group] if g not in recorded]
-                    if missing:
-                        raise ProtocolError(
-                            f"{key}: group(s) {missing} of train_groups {t.train_groups} / "
-                            f"proof_group {t.proof_group} are not recorded by a "
-                            f"motion-pattern-calibration trial of block '{b.id}' (it records "
-                            f"{sorted(g for g in recorded if g is not None)})", path)
-            if isinstance(t, TrackForceLevelsTrial):
-                _check_named(key, t.kind, "object", t.object, b.factors, p.objects, path)
-                for part in ("decoder", "controller", "feedback"):
-                    if getattr(p, part) is None:
-                        raise ProtocolError(
-                            f"{key}: a track-force-levels trial needs a [{part}] section", path)
-                hand = roles[p.controller.output]
-                if t.finger not in hand.force_sensors:
-                    raise ProtocolError(
-                        f"{key}.finger: '{t.finger}' has no force sensor on role "
-                        f"'{p.controller.output}'; force_sensors = {hand.force_sensors}", path)
+            yield from kind_for(t.kind).check(t, p, b, f"blocks[{i}].trials[{j}]")
+    yield from _simulation_problems(p)
+    yield from _analysis_problems(p)
 
 
-def _check_named(key: str, kind: str, field: str, value: str | None, factors: dict,
-                 declared: dict, path: str | Path) -> None:
-    """A trial's ``field`` (e.g. object, decoder) comes from its own key or a block factor,
-    and a key names something declared in the protocol."""
-    if value is None and field not in factors:
-        article = "an" if field[0] in "aeiou" else "a"
-        raise ProtocolError(
-            f"{key}.{field}: a {kind} trial needs {article} {field}, either as its '{field}' key or as "
-            f"a block factor '{field}'", path)
-    if value is not None and value not in declared:
-        raise ProtocolError(
-            f"{key}.{field}: unknown {field} {value!r}; declared: "
-            f"{', '.join(declared) or 'none'}.{did_you_mean(value, declared)}", path)
+def _simulation_problems(p: Protocol) -> Iterator[str]:
+    """``[simulation]`` names a registered world, and roles of kinds it serves."""
+    sim = p.simulation
+    if sim is None:
+        return
+    if sim.world not in WORLDS:
+        yield (f"simulation.world: unknown simulated world {sim.world!r}; expected one of "
+               f"{', '.join(WORLDS)}.{did_you_mean(sim.world, WORLDS)}")
+        return
+    world = WORLDS[sim.world]
+    served = sim.roles if sim.roles is not None else list(p.roles)
+    for k, role in enumerate(served):
+        key = f"simulation.roles[{k}]" if sim.roles is not None else f"roles.{role}"
+        if role not in p.roles:
+            yield (f"{key}: role '{role}' is not declared under [roles]; declared roles: "
+                   f"{', '.join(p.roles)}.{did_you_mean(role, p.roles)}")
+        elif p.roles[role].kind not in world.serves:
+            yield (f"{key}: the simulated world '{world.name}' cannot serve role '{role}' (a "
+                   f"'{p.roles[role].kind}' role); it serves {', '.join(world.serves)} roles"
+                   + ("" if sim.roles is not None else
+                      "; list the roles it serves in [simulation] roles"))
 
 
-
-
-def _check_gesture(p: Protocol, path: str | Path) -> None:
-    """The [gesture] section names a smart-glove input and a gripper output; gesture trials
-    need it and name a declared gesture (by key or block factor)."""
-    g = p.gesture
-    if g is not None:
-        for key, role, kind in (("gesture.input", g.input, "smart-glove"),
-                                ("gesture.output", g.output, "gripper")):
-            if role is not None:
-                _need_role(p, key, role, kind, path)
-    for i, b in enumerate(p.blocks):
-        for j, t in enumerate(b.trials):
-            key = f"blocks[{i}].trials[{j}]"
-            if not isinstance(t, (GestureCalibrationTrial, GestureTrial)):
-                continue
-            if g is None:
-                raise ProtocolError(f"{key}: a {t.kind} trial needs a [gesture] section", path)
-            if isinstance(t, GestureTrial):
-                _check_named(key, t.kind, "gesture", t.gesture, b.factors,
-                             dict.fromkeys(g.gestures), path)
-                for k, level in enumerate(b.factors.get("gesture", [])):
-                    if str(level) not in g.gestures:
-                        raise ProtocolError(
-                            f"blocks[{i}].factors.gesture[{k}]: unknown gesture {level!r}; "
-                            f"gestures declared under [gesture]: {', '.join(g.gestures)}."
-                            f"{did_you_mean(str(level), g.gestures)}", path)
-                if t.handover and g.output is None:
-                    raise ProtocolError(f"{key}.handover: a hand-over needs a gripper "
-                                        "(gesture.output)", path)
-
-
-
-_ESF_OBJECT_KEYS = ("grasp_type", "target_grade", "weight_g", "friction")
-
-
-def _check_esf(p: Protocol, path: str | Path) -> None:
-    """The [esf] section names roles of the right kinds; an esf-grasp trial needs it, an
-    object (key or block factor) with a grasp type, target grade, weight and friction, and a
-    condition NESF, WESF or WVM (key or block factor)."""
-    e = p.esf
-    if e is not None:
-        if e.display is None:
-            raise ProtocolError("esf.display: no display role given; the ESF grasp trial cues "
-                                "the subject (preshape, close, lift, release) and shows the "
-                                "condition on a display, so [esf] needs display = \"<role>\" "
-                                "naming a role of kind 'display'", path)
-        for key, role, kind in (("esf.hand", e.hand, "prosthetic-hand"),
-                                ("esf.stimulator", e.stimulator, "stimulator"),
-                                ("esf.vibration", e.vibration, "vibration-motors"),
-                                ("esf.emg", e.emg, "emg"), ("esf.display", e.display, "display")):
-            if role is not None:
-                _need_role(p, key, role, kind, path)
-        n = p.roles[e.emg].channels
-        if e.flexor_channel >= n:
-            raise ProtocolError(f"esf.flexor_channel: channel {e.flexor_channel} does not "
-                                f"exist; role '{e.emg}' has {n} channels (0..{n - 1})", path)
-    for i, b in enumerate(p.blocks):
-        for j, t in enumerate(b.trials):
-            if not isinstance(t, EsfGraspTrial):
-                continue
-            key = f"blocks[{i}].trials[{j}]"
-            if e is None:
-                raise ProtocolError(f"{key}: an esf-grasp trial needs an [esf] section", path)
-            _check_named(key, t.kind, "object", t.object, b.factors, p.objects, path)
-            if t.condition is None and "condition" not in b.factors:
-                raise ProtocolError(f"{key}.condition: an esf-grasp trial needs a condition "
-                                    f"({', '.join(ESF_CONDITIONS)}), either as its 'condition' "
-                                    "key or as a block factor 'condition'", path)
-            for k, level in enumerate(b.factors.get("condition", [])):
-                if level not in ESF_CONDITIONS:
-                    raise ProtocolError(
-                        f"blocks[{i}].factors.condition[{k}]: unknown condition {level!r}; "
-                        f"expected one of {', '.join(ESF_CONDITIONS)}."
-                        f"{did_you_mean(str(level), ESF_CONDITIONS)}", path)
-            names = [t.object] if t.object is not None else [str(o) for o in b.factors["object"]]
-            for name in names:
-                obj = p.objects[name]
-                for attr in _ESF_OBJECT_KEYS:
-                    if getattr(obj, attr) is None:
-                        raise ProtocolError(
-                            f"objects.{name}.{attr}: required for the esf-grasp trial at {key} "
-                            f"(an esf-grasp object needs {', '.join(_ESF_OBJECT_KEYS)})", path)
+def _analysis_problems(p: Protocol) -> Iterator[str]:
+    """``[analysis] metrics`` are metrics of the protocol's trial kinds, and every ANOVA's
+    dependent variable is a column of a requested metric."""
+    a = p.analysis
+    offered = metrics_for(p.trial_kinds())
+    if a.metrics is not None:
+        for k, name in enumerate(a.metrics):
+            if name not in offered:
+                listing = ", ".join(offered) or "none"
+                yield (f"analysis.metrics[{k}]: unknown metric {name!r}; the trial kinds of "
+                       f"this protocol ({', '.join(p.trial_kinds())}) offer: {listing}."
+                       f"{did_you_mean(name, offered)}")
+        if len(set(a.metrics)) != len(a.metrics):
+            yield f"analysis.metrics: a metric is listed twice: {a.metrics}"
+    requested = a.metrics if a.metrics is not None else list(offered)
+    columns = {c: name for name in requested for m in offered.get(name, {}).values()
+               for c in m.columns}
+    for k, spec in enumerate(a.anova):
+        if spec.dv not in columns:
+            yield (f"analysis.anova[{k}].dv: {spec.dv!r} is not a column of the requested "
+                   f"metrics; expected one of {', '.join(columns) or 'none'}."
+                   f"{did_you_mean(spec.dv, columns)}")
 
 
 def parse_protocol(data: dict[str, Any], text: str, path: str | Path) -> LoadedProtocol:

@@ -14,11 +14,12 @@ from __future__ import annotations
 import itertools
 import math
 from dataclasses import asdict, dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from .schema import Block, Protocol
+if TYPE_CHECKING:
+    from .schema.protocol import Block, Protocol
 
 __all__ = ["PlanEntry", "expand_plan", "balanced_latin_square", "cell_order"]
 

@@ -20,6 +20,7 @@ import numpy as np
 
 from handlab.protocols.kinds import kind_for
 
+from .errors import RunError
 from .runner import run_session
 from .schema import load_session
 
@@ -35,12 +36,12 @@ def bench_session(session_path: str | Path) -> dict[str, Any]:
     """
     loaded = load_session(session_path)
     if not loaded.all_simulated:
-        raise ValueError(f"{session_path}: handlab bench times the real-time path on simulated "
-                         "input; bind every role to driver = \"simulated\" in a copy of the script")
+        raise RunError(f"{session_path}: handlab bench times the real-time path on simulated "
+                       "input; bind every role to driver = \"simulated\" in a copy of the script")
     rate = loaded.protocol.model.protocol.control_rate_hz
     for block in loaded.protocol.model.blocks:   # load the trial kinds' code before timing
         for trial in block.trials:
-            kind_for(trial.kind)
+            kind_for(trial.kind).preload()
     ticks: list[float] = []
     first = loaded.model.subjects.ids[0]
     with tempfile.TemporaryDirectory() as tmp:
@@ -48,11 +49,10 @@ def bench_session(session_path: str | Path) -> dict[str, Any]:
         w0 = time.perf_counter()
         summary = run_session(
             session_path, store_path=store, tick_times=ticks,
-            stop_when=lambda e: e.subject != first or not (
-                e.kind in ("rest", "instruct") or e.kind.endswith("calibration")))
+            stop_when=lambda e: e.subject != first or kind_for(e.kind).measurement)
         wall = time.perf_counter() - w0
     if not ticks:
-        raise ValueError(f"{session_path}: the session ran no control ticks to time")
+        raise RunError(f"{session_path}: the session ran no control ticks to time")
     ms = np.asarray(ticks) * 1000.0
     period = 1000.0 / rate
     return {

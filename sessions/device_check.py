@@ -16,7 +16,8 @@ from typing import Any
 
 import numpy as np
 
-from handlab.devices.base import DeviceError, InputDevice
+from handlab.devices.base import InputDevice
+from handlab.devices.errors import DeviceError
 
 __all__ = ["check_session_devices", "stream_stats"]
 

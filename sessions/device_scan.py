@@ -28,7 +28,7 @@ def scan_devices(timeout_s: float = 5.0, *, ble_backend: type | None = None) -> 
         ``armbands``: list of ``{address, name, rssi}``; ``bluetooth``: ``"ok"`` or the reason
         there was no scan; ``serial_ports``: list of ``{port, description, hwid}``.
     """
-    from handlab.devices.base import DeviceError
+    from handlab.devices.errors import DeviceError
     from handlab.devices.myo_ble import scan
 
     out: dict[str, Any] = {"armbands": [], "bluetooth": "ok", "serial_ports": []}

@@ -3,7 +3,7 @@
 :class:`DriverFactory` turns each ``[devices]`` binding into the role device the protocol asks
 for. The roles of one Myo armband (EMG, IMU and its vibration motor) share a single
 connection: bindings naming the same armband (``address`` or ``name``) get role views of one
-:class:`devices.myo_ble.MyoArmband`.
+:class:`handlab.devices.myo_ble.MyoArmband`.
 
 The safety limits of a binding are built here from the session script (never from the
 protocol) and handed to the driver, whose base class applies them to every command.
@@ -14,7 +14,8 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Any
 
-from handlab.devices.base import Device, DeviceError
+from handlab.devices.base import Device
+from handlab.devices.errors import DeviceValueError
 
 __all__ = ["DriverFactory", "BLE_BACKENDS"]
 
@@ -55,9 +56,9 @@ class DriverFactory:
         if spec.kind == "emg":
             view = arm.emg
             if spec.channels != 8 or spec.rate_hz != 200:
-                raise DeviceError(f"devices.{role}: the Myo streams 8 EMG channels at 200 Hz; "
-                                  f"protocol role '{role}' asks for {spec.channels} channels at "
-                                  f"{spec.rate_hz:g} Hz")
+                raise DeviceValueError(f"devices.{role}: the Myo streams 8 EMG channels at 200 "
+                                       f"Hz; protocol role '{role}' asks for {spec.channels} "
+                                       f"channels at {spec.rate_hz:g} Hz")
         elif spec.kind == "imu":
             view = arm.imu
         else:
@@ -71,7 +72,7 @@ class DriverFactory:
 
 def _serial_device(role: str, spec: Any, binding: Any, limits: Any,
                    clock: Callable[[], float], grades: "tuple | None" = None) -> Device:
-    """A serial driver of :mod:`devices.serial` for ``role``, configured from the protocol's
+    """A serial driver of :mod:`handlab.devices.serial` for ``role``, configured from the protocol's
     role (channels, fingers, rates) and the binding (port, link, limits, safe state)."""
     from handlab.devices.safety import VibrationLimits
     from handlab.devices.serial import DRIVERS

@@ -4,7 +4,7 @@ On the first stop every device refuses further commands at once (a latch, set in
 nothing the rest of the current tick asks for reaches an actuator) and a thread of its own
 puts every actuator in its safe state (not the handler itself: the main thread may be inside a
 driver's lock when the signal lands). Inside a trial's tick loop the loop then ends the trial
-at its next tick (:class:`protocols.context.EmergencyStopped`), elsewhere (a rest, a prompt)
+at its next tick (:class:`handlab.protocols.context.EmergencyStopped`), elsewhere (a rest, a prompt)
 the handler raises it directly. The runner marks the attempt as aborted, keeps everything it
 recorded and asks the experimenter what to do (retry, skip, stop). A second Ctrl-C before that
 question is answered stops the run at once.

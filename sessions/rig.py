@@ -9,22 +9,17 @@ from typing import Any
 from handlab.devices.base import Device, InputDevice
 from handlab.devices.safety import (GloveLimits, GripperLimits, HandLimits, ProstheticHandLimits,
                             StimulationLimits, VibrationLimits, VibrationMotorLimits)
-from handlab.devices.sim.armband import ArmbandWorld, armband_cohort
 from handlab.devices.sim.drivers import (SimDisplay, SimEmg, SimGlove, SimHand, SimImu,
-                                 SimProstheticHand, SimStimulator, SimVibration,
-                                 SimVibrationMotors, WorldHolder)
-from handlab.devices.sim.esf import EsfObject, EsfWorld, esf_cohort
-from handlab.devices.sim.glove import GloveWorld, glove_cohort
-from handlab.devices.sim.hand import GraspObject
-from handlab.devices.sim.patterns import PatternWorld, pattern_cohort
-from handlab.devices.sim.smart_glove import (SimGripper, SimSmartGlove, SmartGloveWorld,
-                                     smart_glove_cohort)
-from handlab.devices.sim.subject import default_cohort
-from handlab.devices.sim.world import SimWorld
+                                         SimProstheticHand, SimStimulator, SimVibration,
+                                         SimVibrationMotors, WorldHolder)
+from handlab.devices.sim.smart_glove import SimGripper, SimSmartGlove
 from handlab.protocols.context import TrialFailed
-from handlab.protocols.schema import (DisplayRole, EmgRole, GloveRole, GripperRole, HandRole, ImuRole,
-                              Protocol, ProstheticHandRole, SmartGloveRole, StimulatorRole,
-                              VibrationMotorsRole, VibrotactileRole)
+from handlab.protocols.kinds.esf import esf_grade_table
+from handlab.protocols.schema import (DisplayRole, EmgRole, GloveRole, GripperRole, HandRole,
+                                      ImuRole, ProstheticHandRole, SmartGloveRole,
+                                      StimulatorRole, VibrationMotorsRole, VibrotactileRole)
+from handlab.protocols.schema.protocol import Protocol
+from handlab.protocols.worlds import World, world_named
 from handlab.sessions.drivers import DriverFactory
 from handlab.sessions.estop import EmergencyStop
 from handlab.sessions.schema import role_limits
@@ -39,8 +34,8 @@ class SessionRig:
 
     With simulated bindings, a fresh world is started for every attempt, seeded by
     ``(seed, subject index, plan index)`` so that a resumed run repeats exactly what the
-    uninterrupted run would have done: an :class:`ArmbandWorld` when the protocol has an IMU
-    role (the armband studies), a :class:`SimWorld` (hand, objects, force) otherwise.
+    uninterrupted run would have done: the world the protocol's ``[simulation] world`` names
+    (:mod:`handlab.protocols.worlds`).
     """
 
     def __init__(self, protocol: Protocol, bindings: dict[str, Any], seed: int, *,
@@ -53,8 +48,9 @@ class SessionRig:
         self._clock: Any = None
         self.max_lateness_s = safety.max_lateness_s if safety is not None else 0.1
         self._silence_default = safety.input_silence_s if safety is not None else None
-        from handlab.protocols.kinds.esf import esf_grade_table
-
+        #: the simulated world of the protocol's [simulation] section (None without one)
+        self.world: World | None = (world_named(protocol.simulation.world)
+                                    if protocol.simulation is not None else None)
         #: the protocol's [[esf.grades]] table (None without [esf]), built once for every
         #: device that codes grades and for the simulated subject
         self.esf_grades = esf_grade_table(getattr(protocol, "esf", None))
@@ -86,33 +82,16 @@ class SessionRig:
                 rate = getattr(d, "rate_hz", None) or getattr(d, "nominal_rate_hz", 50.0)
                 limit = max(0.25, 5.0 / float(rate))
             self.watched[role] = (d, float(limit))
-        emg = [s for s in protocol.roles.values() if isinstance(s, EmgRole)]
-        self._emg_rate = emg[0].rate_hz if emg else protocol.protocol.control_rate_hz * 10
-        imu = [s for s in protocol.roles.values() if isinstance(s, ImuRole)]
-        self._imu_rate = imu[0].rate_hz if imu else None
-        self.armband = bool(imu)
-        gloves = [s for s in protocol.roles.values() if isinstance(s, GloveRole)]
-        self.glove = gloves[0] if gloves else None
-        self.smart_glove = next((s for s in protocol.roles.values()
-                                 if isinstance(s, SmartGloveRole)), None)
-        #: the motion-pattern study (paper 001): its trial kinds identify it
-        self.motion_patterns = any(t.kind == "motion-pattern-calibration"
-                                   for b in protocol.blocks for t in b.trials)
-        #: the ESF grasp study (paper 001): a protocol with an electrotactile stimulator role
-        self.stimulator = next((s for s in protocol.roles.values()
-                                if isinstance(s, StimulatorRole)), None)
 
     def cohort(self, subjects: list[str], seed: int) -> list[Any]:
-        """Simulated people for this rig's kind of world."""
-        if self.stimulator is not None:
-            return esf_cohort(subjects, seed)
-        if self.smart_glove is not None:
-            return smart_glove_cohort(subjects, seed)
-        if self.motion_patterns:
-            return pattern_cohort(subjects, seed)
-        if self.glove is not None:
-            return glove_cohort(subjects, seed)
-        return armband_cohort(subjects, seed) if self.armband else default_cohort(subjects, seed)
+        """Simulated people for this rig's world."""
+        return self._world().cohort(subjects, seed)
+
+    def _world(self) -> World:
+        if self.world is None:
+            raise ValueError(f"protocol '{self.protocol.protocol.id}' has no [simulation] "
+                             "world, so its roles cannot be simulated")
+        return self.world
 
     @property
     def clock(self) -> Any:
@@ -247,44 +226,9 @@ class SessionRig:
             # a real subject with simulated devices (e.g. a real armband driving a simulated
             # hand): the world runs for its physics; its simulated person is never read
             profile = self.cohort(["sim-00"], self.seed)[0]
-        if self.stimulator is not None:
-            esf = self.protocol.esf
-            emg_role = self.protocol.roles[esf.emg] if esf is not None else None
-            self.holder.world = EsfWorld(
-                profile, [self.seed, subject_index, plan_index],
-                step_rate_hz=self.protocol.protocol.control_rate_hz, emg_rate_hz=self._emg_rate,
-                emg_channels=emg_role.channels if emg_role is not None else 6,
-                flexor_channel=esf.flexor_channel if esf is not None else 0,
-                latency_s=self.stimulator.latency_s, origin_s=origin_s, grades=self.esf_grades)
-            return
-        if self.smart_glove is not None:
-            self.holder.world = SmartGloveWorld(
-                profile, [self.seed, subject_index, plan_index],
-                rate_hz=self.smart_glove.rate_hz, origin_s=origin_s)
-            return
-        if self.motion_patterns:
-            self.holder.world = PatternWorld(
-                profile, [self.seed, subject_index, plan_index],
-                step_rate_hz=self.protocol.protocol.control_rate_hz, emg_rate_hz=self._emg_rate,
-                origin_s=origin_s)
-            return
-        if self.glove is not None:
-            self.holder.world = GloveWorld(
-                profile, [self.seed, subject_index, plan_index],
-                step_rate_hz=self.protocol.protocol.control_rate_hz, emg_rate_hz=self._emg_rate,
-                fsr_rate_hz=self.glove.fsr_rate_hz, fsr_range_n=self.glove.fsr_range_n,
-                origin_s=origin_s)
-            return
-        if self.armband:
-            self.holder.world = ArmbandWorld(
-                profile, [self.seed, subject_index, plan_index],
-                step_rate_hz=self.protocol.protocol.control_rate_hz, emg_rate_hz=self._emg_rate,
-                imu_rate_hz=self._imu_rate, origin_s=origin_s)
-            return
-        self.holder.world = SimWorld(
-            profile, [self.seed, subject_index, plan_index],
-            step_rate_hz=self.protocol.protocol.control_rate_hz, emg_rate_hz=self._emg_rate,
-            origin_s=origin_s)
+        self.holder.world = self._world().build(
+            self.protocol, profile, [self.seed, subject_index, plan_index], origin_s,
+            self.esf_grades)
 
     def sync(self, t_s: float) -> None:
         world = self.holder.world
@@ -312,15 +256,7 @@ class SessionRig:
         if world is None:
             return
         if action == "hand-object":
-            if isinstance(world, EsfWorld):
-                world.hand_object(EsfObject(
-                    data["object"], data["grasp_type"], data["weight_g"], data["friction"],
-                    data["target_grade"], data.get("diameter_mm")))
-            elif isinstance(world, GloveWorld):
-                world.hand_object(data["width_mm"])
-            else:
-                world.hand_object(GraspObject.from_shape(data["object"], data["shape"],
-                                                         data["width_mm"]))
+            self._world().hand_object(world, data)
         elif action == "let-go":
             world.let_go()
         elif action == "take-object":

@@ -13,17 +13,19 @@ from importlib import metadata
 from pathlib import Path
 from typing import Any
 
-from handlab.devices.base import DeviceError
 from handlab.devices.clock import Clock, SimulatedClock, WallClock
+from handlab.devices.errors import DeviceError, DeviceIOError
 from handlab.protocols.context import EmergencyStopped, Recorder, TrialContext, TrialFailed
 from handlab.protocols.kinds import kind_for
 from handlab.protocols.plan import PlanEntry, expand_plan
 
+from .errors import RunError
 from .prompts import AutoPrompter, ConsolePrompter
 from .rig import SessionRig
 from .schema import LoadedSession, load_session
 from .store import Store, TrialRecord
 
+# RunError is defined in sessions.errors; it is re-exported here for the runner's callers
 __all__ = ["RunError", "RunSummary", "run_session", "default_store_path", "software_versions",
            "MAX_ATTEMPTS"]
 
@@ -31,10 +33,6 @@ logger = logging.getLogger(__name__)
 MAX_ATTEMPTS = 3
 #: Longest wait (wall time) for a silent real input device before the next trial starts.
 INPUT_WAIT_S = 30.0
-
-
-class RunError(RuntimeError):
-    """The session cannot start or go on (existing session, changed script...)."""
 
 
 @dataclass
@@ -205,9 +203,9 @@ def _run_plan(store: Store, sid: int, loaded: LoadedSession, plan: list[PlanEntr
         rig.open()
     except (DeviceError, OSError) as exc:
         store.set_session_status(sid, "interrupted")
-        raise DeviceError(f"the devices could not be opened, so no trial ran: {exc}. Check them "
-                       "with 'handlab devices check SESSION.toml'; then run again with "
-                       "--resume") from exc
+        raise DeviceIOError(f"the devices could not be opened, so no trial ran: {exc}. Check "
+                            "them with 'handlab devices check SESSION.toml'; then run again "
+                            "with --resume") from exc
     current_subject = None
     armed = rig.estop.armed()           # Ctrl-C: actuators safe at once, then ask
     armed.__enter__()

@@ -5,13 +5,15 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import importlib
+import re
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Any, Literal, Union
 
-from pydantic import Field, model_validator
+from pydantic import AfterValidator, BeforeValidator, Field, model_validator
 
-from handlab.protocols.errors import ProtocolError, did_you_mean
+from handlab.models.checks import did_you_mean
+from handlab.protocols.errors import ProtocolError
 from handlab.protocols.loader import LoadedProtocol, load_protocol, read_toml, validate_model
 from handlab.protocols.schema import Frozen
 
@@ -19,14 +21,61 @@ __all__ = ["SessionInfo", "SubjectsSpec", "DeviceBinding", "SimulatedBinding", "
            "SerialBinding", "SafetySpec", "ScheduleSpec", "SessionScript", "LoadedSession",
            "load_session", "SUBJECT_ID_PATTERN", "DRIVER_ROLES", "ROLE_LIMITS", "role_limits"]
 
+#: The rule of a subject id: up to 8 letters, an optional '-' or '_', then 1 to 6 digits.
 SUBJECT_ID_PATTERN = r"^[A-Za-z]{0,8}[-_]?[0-9]{1,6}$"
+_SESSION_ID_PATTERN = r"[a-z0-9][a-z0-9_\-]{0,63}"
+_SESSION_ID_RULE = ("use lower-case letters, digits, '-' and '_', starting with a letter or "
+                    "digit, at most 64 characters")
+_SUBJECT_ID_RULE = ("use a pseudonymous code, not a name: up to 8 letters, an optional '-' or "
+                    "'_', then 1 to 6 digits, such as 'S01' or 'sim-03' (unlike a session id, "
+                    "it must end in digits and may use upper-case letters)")
+
+
+def _session_id(value: str) -> str:
+    if not re.fullmatch(_SESSION_ID_PATTERN, value):
+        raise ValueError(_SESSION_ID_RULE)
+    return value
+
+
+def _subject_id(value: str) -> str:
+    if not re.fullmatch(SUBJECT_ID_PATTERN, value):
+        raise ValueError(_SUBJECT_ID_RULE)
+    return value
+
+
+def _number(expected: str) -> BeforeValidator:
+    """Refuse a boolean or a string where a number is expected, before pydantic converts it
+    (``seed = true`` is not seed 1, ``timeout_s = "1"`` is not one second)."""
+
+    def check(value: Any) -> Any:
+        if isinstance(value, bool):
+            raise ValueError(f"expected {expected}, not true or false")
+        if isinstance(value, str):
+            raise ValueError(f"expected {expected}, not a string")
+        return value
+
+    return BeforeValidator(check)
+
+
+_SessionId = Annotated[str, AfterValidator(_session_id)]
+_SubjectId = Annotated[str, AfterValidator(_subject_id)]
+_Seconds = Annotated[float, _number("a number of seconds > 0"), Field(gt=0)]
+_PositiveInt = Annotated[int, _number("a positive integer"), Field(gt=0)]
 
 
 class SessionInfo(Frozen):
-    id: Annotated[str, Field(pattern=r"^[a-z0-9][a-z0-9_\-]*$", max_length=64)]
-    study: Annotated[str, Field(pattern=r"^[a-z0-9][a-z0-9_\-]*$", max_length=64)]
+    """``[session]``: what the session is and how it runs.
+
+    ``id`` and ``study`` name the session and the study in the store (the study also names
+    the default store file, ``handlab-data/<study>.sqlite``): they use lower-case letters,
+    digits, ``-`` and ``_``, start with a letter or digit and have at most 64 characters
+    (``force-tracking-pilot``). ``seed`` is an integer >= 0 (not a boolean).
+    """
+
+    id: _SessionId
+    study: _SessionId
     protocol: str
-    seed: Annotated[int, Field(ge=0, lt=2**63)] = 0
+    seed: Annotated[int, _number("an integer >= 0"), Field(ge=0, lt=2**63)] = 0
     store: str | None = None
     experimenter: Literal["auto", "console"] = "auto"
     clock: Literal["simulated", "wall"] | None = None
@@ -34,9 +83,15 @@ class SessionInfo(Frozen):
 
 
 class SubjectsSpec(Frozen):
-    """Pseudonymous subject ids (letters then digits, e.g. ``S01`` or ``sim-03``; no names)."""
+    """Pseudonymous subject ids, no names.
 
-    ids: list[Annotated[str, Field(pattern=SUBJECT_ID_PATTERN)]] = Field(min_length=1)
+    A subject id is up to 8 letters (upper or lower case), an optional ``-`` or ``_``, then 1
+    to 6 digits: ``S01``, ``sim-03``, ``P_12``. It differs from a session id on purpose: it
+    must end in digits, so that a name (``Alice``, ``John Smith``) is refused, and it may use
+    upper-case letters, as subject codes usually do.
+    """
+
+    ids: list[_SubjectId] = Field(min_length=1)
     simulated: bool = False
     cohort: Literal["default"] = "default"
 
@@ -47,8 +102,6 @@ class SubjectsSpec(Frozen):
             raise ValueError(f"subject ids must be unique; repeated: {dupes}")
         return self
 
-
-PositiveFloat = Annotated[float, Field(gt=0)]
 
 #: Real drivers, and the kinds of protocol role each can play.
 DRIVER_ROLES: dict[str, tuple[str, ...]] = {
@@ -79,15 +132,15 @@ ROLE_LIMITS: dict[str, str] = {
 class _Binding(Frozen):
     """What every binding may say: the device's safety limits and its input watchdog.
 
-    ``limits`` are the keys of the role's limits class in :mod:`devices.safety` (e.g.
+    ``limits`` are the keys of the role's limits class in :mod:`handlab.devices.safety` (e.g.
     ``max_finger_force_n`` for a glove); they are checked against the role when the session is
     loaded. A protocol can never change them. ``silence_s`` is how long an input device may
     deliver nothing before the watchdog makes every actuator safe and fails the trial (default:
     five sample periods, at least 0.25 s).
     """
 
-    limits: dict[str, float | int] = Field(default_factory=dict)
-    silence_s: PositiveFloat | None = None
+    limits: dict[str, Annotated[float | int, _number("a number")]] = Field(default_factory=dict)
+    silence_s: _Seconds | None = None
     safe: Literal["open", "hold"] | None = None
 
 
@@ -98,26 +151,26 @@ class SimulatedBinding(_Binding):
 
 
 class MyoBinding(_Binding):
-    """A Myo armband over Bluetooth LE (``devices.myo_ble``); EMG, IMU and vibration roles
+    """A Myo armband over Bluetooth LE (``handlab.devices.myo_ble``); EMG, IMU and vibration roles
     bound to the same armband (same ``address``/``name``) share one connection."""
 
     driver: Literal["myo"]
     address: str | None = None
     name: str | None = None
     emg_mode: Literal["send_emg_raw", "send_emg"] = "send_emg_raw"
-    scan_timeout_s: PositiveFloat = 10.0
-    connect_timeout_s: PositiveFloat = 20.0
+    scan_timeout_s: _Seconds = 10.0
+    connect_timeout_s: _Seconds = 20.0
 
 
 class SerialBinding(_Binding):
-    """A device on a serial port (``devices.serial``): ``port`` is a device path
+    """A device on a serial port (``handlab.devices.serial``): ``port`` is a device path
     (``/dev/ttyUSB0``, ``COM3``) or a pyserial URL (``socket://host:port``, ``loop://``)."""
 
     driver: Literal["soft-glove", "smart-glove", "stimulator", "vibro-motor", "serial-hand",
                     "hitdlr-hand"]
     port: Annotated[str, Field(min_length=1)]
-    baudrate: Annotated[int, Field(gt=0)] = 115200
-    timeout_s: PositiveFloat = 1.0
+    baudrate: _PositiveInt = 115200
+    timeout_s: _Seconds = 1.0
 
 
 DeviceBinding = Annotated[Union[SimulatedBinding, MyoBinding, SerialBinding],
@@ -127,8 +180,8 @@ DeviceBinding = Annotated[Union[SimulatedBinding, MyoBinding, SerialBinding],
 class SafetySpec(Frozen):
     """Session-wide watchdog settings (the per-device limits live with each binding)."""
 
-    max_lateness_s: PositiveFloat = 0.1
-    input_silence_s: PositiveFloat | None = None
+    max_lateness_s: _Seconds = 0.1
+    input_silence_s: _Seconds | None = None
 
 
 class ScheduleSpec(Frozen):
@@ -138,8 +191,9 @@ class ScheduleSpec(Frozen):
     file is stored unchanged and the session script (stored too) says what was changed.
     """
 
-    repetitions: dict[str, Annotated[int, Field(gt=0)]] = Field(default_factory=dict)
-    rest_after_s: dict[str, Annotated[float, Field(ge=0)]] = Field(default_factory=dict)
+    repetitions: dict[str, _PositiveInt] = Field(default_factory=dict)
+    rest_after_s: dict[str, Annotated[float, _number("a number of seconds >= 0"), Field(ge=0)]] = \
+        Field(default_factory=dict)
     note: str = ""
 
 
@@ -220,23 +274,55 @@ def load_session(path: str | Path) -> LoadedSession:
                 f"devices.{role}: a simulated '{roles[role].kind}' input records a simulated "
                 "person, but subjects.simulated is false (real subjects); bind a real driver "
                 "or set subjects.simulated = true", path)
+    _check_simulated_roles(protocol.model, model.devices, path)
     return LoadedSession(model, text, hashlib.sha256(text.encode()).hexdigest(), str(path), protocol)
 
 
-def role_limits(kind: str, limits: dict[str, Any]) -> Any:
+def _check_simulated_roles(protocol: Any, devices: dict[str, Any], path: Path) -> None:
+    """A role bound to ``driver = "simulated"`` must be served by the protocol's simulated
+    world (``[simulation]``)."""
+    sim = protocol.simulation
+    for role, binding in devices.items():
+        if binding.driver != "simulated":
+            continue
+        if sim is None:
+            raise ProtocolError(
+                f"devices.{role}: driver 'simulated' needs a simulated world, but protocol "
+                f"'{protocol.protocol.id}' has no [simulation] section; bind a real driver or "
+                "add [simulation] world = \"...\" to the protocol", path)
+        if sim.roles is not None and role not in sim.roles:
+            raise ProtocolError(
+                f"devices.{role}: driver 'simulated' is not available for role '{role}': the "
+                f"protocol's simulated world '{sim.world}' serves only the roles "
+                f"{', '.join(sim.roles)}; bind a real driver", path)
+
+
+def role_limits(kind: str, limits: dict[str, Any], role: str | None = None) -> Any:
     """The safety-limits object for a role of ``kind`` with a binding's ``limits`` applied, or
     None if that kind of role has no limits.
 
+    Parameters
+    ----------
+    kind : str
+        The protocol role's kind (``"glove"``, ``"stimulator"``...).
+    limits : dict
+        The binding's ``limits`` table.
+    role : str or None
+        The role's name; when given, messages start with ``devices.<role>.limits``.
+
     Raises
     ------
-    ValueError
+    ProtocolError
         A key the limits class does not have, or a value it refuses (e.g. a stimulation cap
-        looser than the hardware's).
+        looser than the hardware's); the message names ``devices.<role>.limits`` (or the role
+        kind when ``role`` is None).
     """
+    where = f"devices.{role}.limits: " if role is not None else ""
     target = ROLE_LIMITS.get(kind)
     if target is None:
         if limits:
-            raise ValueError(f"a '{kind}' role has no safety limits to set; got {sorted(limits)}")
+            raise ProtocolError(f"{where}a '{kind}' role has no safety limits to set; got "
+                                f"{sorted(limits)}")
         return None
     module, name = target.split(":")
     cls = getattr(importlib.import_module(module), name)
@@ -244,9 +330,13 @@ def role_limits(kind: str, limits: dict[str, Any]) -> Any:
     known = [f.name for f in dataclasses.fields(cls) if f.name not in ("n_channels", "n_motors")]
     for key in limits:
         if key not in known:
-            raise ValueError(f"unknown limit {key!r} for a '{kind}' role; expected one of "
-                             f"{', '.join(known)}.{did_you_mean(key, known)}")
-    return cls(**limits)
+            raise ProtocolError(f"{where}unknown limit {key!r} for a '{kind}' role; expected one "
+                                f"of {', '.join(known)}.{did_you_mean(key, known)}")
+    try:
+        return cls(**limits)
+    except (TypeError, ValueError) as exc:      # a value the limits class refuses
+        prefix = where or f"limits of a '{kind}' role: "
+        raise ProtocolError(f"{prefix}{exc}") from None
 
 
 def _check_binding(role: str, kind: str, binding: Any, path: Path) -> None:
@@ -266,9 +356,9 @@ def _check_binding(role: str, kind: str, binding: Any, path: Path) -> None:
         raise ProtocolError(f"devices.{role}.safe: only hands and grippers have a choice of safe "
                             f"state; '{role}' is a '{kind}' role", path)
     try:
-        role_limits(kind, dict(binding.limits))
-    except (TypeError, ValueError) as exc:
-        raise ProtocolError(f"devices.{role}.limits: {exc}", path) from None
+        role_limits(kind, dict(binding.limits), role)
+    except ProtocolError as exc:
+        raise ProtocolError(exc.detail, path) from None
 
 
 def _apply_schedule(protocol: LoadedProtocol, schedule: ScheduleSpec, path: Path) -> LoadedProtocol:

@@ -16,7 +16,7 @@ Layout
 ``models``      trained decoders saved with the session that trained them.
 
 Every time is on the session clock in seconds (``*_s``); wall-clock UTC appears only in
-``sessions.created_utc`` and never in exports.
+``handlab.sessions.created_utc`` and never in exports.
 """
 
 from __future__ import annotations
@@ -31,6 +31,9 @@ from typing import Any
 
 import numpy as np
 
+from .errors import StoreError
+
+# StoreError is defined in sessions.errors; it is re-exported here for the store's callers
 __all__ = ["StoreError", "Store", "StoreReader", "TrialRecord", "StreamData", "SCHEMA_VERSION"]
 
 SCHEMA_VERSION = 1
@@ -99,10 +102,6 @@ CREATE TABLE IF NOT EXISTS models (
 CREATE INDEX IF NOT EXISTS attempts_by_session ON attempts (session_id, plan_index);
 CREATE INDEX IF NOT EXISTS events_by_attempt ON events (attempt_id);
 """
-
-
-class StoreError(OSError):
-    """The store cannot be opened or does not hold what was asked for."""
 
 
 @dataclass

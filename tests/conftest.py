@@ -1,16 +1,24 @@
-"""Shared fixtures: paths, the real Myo data set location, and device emulators."""
+"""Shared fixtures: paths, the short force-tracking session, the real Myo data set location,
+and device emulators.
+
+Test modules take these as fixture parameters; they never import from this file. Where a
+path is needed at collection time (``pytest.mark.parametrize``, a module-level constant), use
+``handlab.protocols.LIBRARY_DIR`` and ``handlab.sessions.EXAMPLES_DIR``.
+"""
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterator
+import textwrap
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parent.parent
-LIBRARY = ROOT / "protocols" / "library"
-EXAMPLES = ROOT / "sessions" / "examples"
-SHARED_DATA = ROOT.parent / "shared" / "data"
+from handlab.protocols import LIBRARY_DIR
+from handlab.sessions import EXAMPLES_DIR
+
+_TESTS = Path(__file__).resolve().parent
+_ROOT = _TESTS.parent
 
 
 def pytest_addoption(parser: pytest.Parser) -> None:
@@ -27,9 +35,123 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
             item.add_marker(skip)
 
 
+# --------------------------------------------------------------------------- paths
+
+
+@pytest.fixture(scope="session")
+def repo_root() -> Path:
+    """The repository root (the folder holding pyproject.toml and the five source folders)."""
+    return _ROOT
+
+
+@pytest.fixture(scope="session")
+def library_dir() -> Path:
+    """The folder of the library protocol files, ``<protocol id>.toml``."""
+    return LIBRARY_DIR
+
+
+@pytest.fixture(scope="session")
+def examples_dir() -> Path:
+    """The folder of the example session scripts, ``<session id>.toml``."""
+    return EXAMPLES_DIR
+
+
+@pytest.fixture(scope="session")
+def tests_data() -> Path:
+    """tests/data: session templates and the statistics reference values."""
+    return _TESTS / "data"
+
+
+@pytest.fixture(scope="session")
+def shared_data() -> Path:
+    """The ../shared/data folder beside the repository (real recordings, e.g. the Myo armband
+    data set in ``myo-armband-evaluation``). It may be absent: tests that need a data set in
+    it skip with a message naming the path."""
+    return _ROOT.parent / "shared" / "data"
+
+
 @pytest.fixture
-def force_protocol_text() -> str:
-    return (LIBRARY / "force-level-tracking.toml").read_text()
+def force_protocol_text(library_dir: Path) -> str:
+    return (library_dir / "force-level-tracking.toml").read_text()
+
+
+# --------------------------------------------------------------------------- short session
+
+
+class ShortSession:
+    """A short variant of the force-level-tracking session for tests that run the runner.
+
+    8 s levels and 2 s rests instead of 100 s and 600 s; calibration kept; 2 simulated
+    subjects (the template is tests/data/sessions/short-session.toml).
+    """
+
+    SHORTEN = (("level_duration_s = 100", "level_duration_s = 8"),
+               ("rest_after_s = 600", "rest_after_s = 2"))
+
+    def __init__(self, library_dir: Path, examples_dir: Path, tests_data: Path) -> None:
+        self.library_dir = library_dir
+        self.library_protocol = library_dir / "force-level-tracking.toml"
+        self.example_session = examples_dir / "force-tracking-dry-run.toml"
+        self.template = tests_data / "sessions" / "short-session.toml"
+
+    @staticmethod
+    def replace_once(text: str, old: str, new: str) -> str:
+        """``text`` with its one occurrence of ``old`` replaced by ``new``."""
+        if text.count(old) != 1:
+            raise AssertionError(f"{old!r} should occur exactly once")
+        return text.replace(old, new)
+
+    def protocol_text(self) -> str:
+        """The library force-level-tracking protocol with 8 s levels and 2 s rests."""
+        text = self.library_protocol.read_text()
+        for old, new in self.SHORTEN:
+            text = self.replace_once(text, old, new)
+        return text
+
+    def write(self, folder: Path, name: str = "session.toml",
+              edits: Sequence[tuple[str, str]] = (), append: str = "") -> Path:
+        """The session template in ``folder`` with the short protocol next to it (absolute
+        path), each ``(old, new)`` of ``edits`` replaced once, followed by ``append``."""
+        folder.mkdir(parents=True, exist_ok=True)
+        proto = folder / "short-protocol.toml"
+        if not proto.exists():
+            proto.write_text(self.protocol_text())
+        text = self.replace_once(self.template.read_text(), "@PROTOCOL@", str(proto))
+        for old, new in edits:
+            text = self.replace_once(text, old, new)
+        path = folder / name
+        path.write_text(text + append)
+        return path
+
+    def library(self, path: Path, protocol: str, devices: str, *, subject: str = "sim-01",
+                simulated: bool = True, extra: str = "") -> Path:
+        """Write a one-subject session script at ``path`` for the library protocol
+        ``protocol`` (its file stem), binding the roles with the TOML lines ``devices``,
+        followed by ``extra`` (e.g. a ``[schedule]`` table). The session id is the file
+        stem."""
+        path.write_text(textwrap.dedent(f"""\
+            [session]
+            id = "{path.stem}"
+            study = "{protocol}"
+            protocol = "{self.library_dir / (protocol + '.toml')}"
+            [subjects]
+            ids = ["{subject}"]
+            simulated = {str(simulated).lower()}
+            [devices]
+            """) + textwrap.dedent(devices) + extra)
+        return path
+
+
+@pytest.fixture(scope="session")
+def short_session(library_dir: Path, examples_dir: Path, tests_data: Path) -> ShortSession:
+    """Writes short force-tracking session scripts and one-subject library sessions:
+    ``write(folder, name=..., edits=..., append=...)``, ``library(path, protocol, devices,
+    ...)``, ``replace_once(text, old, new)``, ``protocol_text()``, and the paths
+    ``example_session`` and ``library_protocol``."""
+    return ShortSession(library_dir, examples_dir, tests_data)
+
+
+# --------------------------------------------------------------------------- emulators
 
 
 @pytest.fixture

@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from handlab.models.signal import _did_you_mean
+from handlab.models.checks import did_you_mean
 
 from .errors import DatasetError
 
@@ -152,7 +152,7 @@ class MyoArmbandData:
             if value not in read:
                 raise DatasetError(
                     f"Invalid value for the '{param}' parameter: {value!r} was not read; read "
-                    f"{param}s are {', '.join(read)}{_did_you_mean(str(value), read)}"
+                    f"{param}s are {', '.join(read)}.{did_you_mean(value, read)}"
                 )
         return tuple(r for r in self.recordings if r.subject == subject and r.session == session)
 
@@ -201,10 +201,10 @@ def _check_names(param: str, value: Any, allowed: Sequence[str], where: str) -> 
         raise DatasetError(f"Invalid value for the '{param}' parameter: the list is empty")
     for name in names:
         if name not in allowed:
-            hint = _did_you_mean(name, allowed) if isinstance(name, str) else ""
+            hint = did_you_mean(name, allowed) if isinstance(name, str) else ""
             raise DatasetError(
                 f"Invalid value for the '{param}' parameter: {name!r} is not in {where}; "
-                f"allowed: {', '.join(allowed)}{hint}"
+                f"allowed: {', '.join(allowed)}.{hint}"
             )
     if len(set(names)) != len(names):
         raise DatasetError(

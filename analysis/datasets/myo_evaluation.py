@@ -3,7 +3,7 @@
 Per subject: train on session ``training0``, test on ``Test0`` and ``Test1`` (recorded later
 the same day); 7 gestures. Every recording is cut into windows of 40 samples (200 ms) every
 10 samples (50 ms) separately, so no window straddles two recordings, and each window is one
-example labelled with the recording's gesture (:mod:`models.features`). The figure is the
+example labelled with the recording's gesture (:mod:`handlab.models.features`). The figure is the
 *windowed* accuracy: the fraction of test windows classified correctly (no majority vote over
 a recording, no post-processing).
 
@@ -14,7 +14,7 @@ Decoders (:data:`DECODERS`):
     features; nothing tuned.
 ``"svm"``
     RBF :class:`~sklearn.svm.SVC` (one-vs-one: 21 binary machines for 7 gestures, as in the
-    HIT/DLR paper, PROTOCOLS.md 6b) after :class:`~sklearn.preprocessing.StandardScaler`.
+    HIT/DLR paper) after :class:`~sklearn.preprocessing.StandardScaler`.
     C over 2^2..2^8 and gamma over 2^-4..2^2 (the paper's grid, all 49 pairs) by
     cross-validation on ``training0`` only. gamma is expressed per feature: the SVC gets
     ``gamma / n_features``, so that gamma = 1 is scikit-learn's ``gamma="scale"`` for
@@ -23,7 +23,7 @@ Decoders (:data:`DECODERS`):
     the search affordable on two cores it uses every second training window (hop 100 ms
     instead of 50 ms; ``search_subsample``); the chosen pair is then refitted on all windows.
 ``"elm"``
-    :class:`models.elm.ELMClassifier` (plain ``pinv``, as in paper 003) after
+    :class:`handlab.models.elm.ELMClassifier` (plain ``pinv``, as in paper 003) after
     ``StandardScaler``; ``n_hidden`` chosen from :data:`ELM_HIDDEN_GRID` by cross-validation
     on ``training0`` only; input weights seeded by ``random_state``. The grid stops at 800:
     with about 2000 training windows per fold, 1200 and 1600 nodes scored lower in the
@@ -60,7 +60,8 @@ from sklearn.svm import SVC
 
 from handlab.models.elm import ELMClassifier
 from handlab.models.features import EMGFeatures
-from handlab.models.signal import ModelError, _did_you_mean
+from handlab.models.checks import check_int, check_option
+from handlab.models.errors import ModelError
 
 from .errors import DatasetError
 from .myo_armband import GESTURES, N_CHANNELS, RATE_HZ, MyoRecording, read_myo_armband
@@ -80,7 +81,7 @@ logger = logging.getLogger(__name__)
 DECODERS: tuple[str, ...] = ("lda", "svm", "elm")
 #: Default features of the evaluation (see the module notes for how they were chosen).
 EVALUATION_FEATURES: tuple[str, ...] = ("mav", "rms", "wl", "zc", "ssc", "var", "ar")
-#: log2 of the SVM's C grid (2^2 .. 2^8, PROTOCOLS.md 6b).
+#: log2 of the SVM's C grid (2^2 .. 2^8, the HIT/DLR paper's grid).
 SVM_C_EXPONENTS: tuple[int, ...] = tuple(range(2, 9))
 #: log2 of the SVM's gamma grid (2^-4 .. 2^2), gamma per feature (module notes).
 SVM_GAMMA_EXPONENTS: tuple[int, ...] = tuple(range(-4, 3))
@@ -219,7 +220,7 @@ def evaluate_myo_armband(
     Parameters
     ----------
     root : Path or str
-        Folder of the data set (see :func:`~analysis.datasets.read_myo_armband`).
+        Folder of the data set (see :func:`~handlab.analysis.datasets.read_myo_armband`).
     decoder : {"lda", "svm", "elm"}
         Classifier (module notes).
     subjects : sequence of str or None, default=None
@@ -227,7 +228,7 @@ def evaluate_myo_armband(
     window, step : int, default=40, 10
         Window length and hop, samples at 200 Hz (200 ms, 50 ms).
     features : sequence of str, default=EVALUATION_FEATURES
-        Feature names of :mod:`models.features`.
+        Feature names of :mod:`handlab.models.features`.
     threshold : float, default=4.0
         Noise threshold of ZC and SSC, raw Myo units.
     ar_order : int, default=4
@@ -260,18 +261,10 @@ def evaluate_myo_armband(
     DatasetError
         For an unknown decoder, bad feature parameters, or a missing or malformed data set.
     """
-    if decoder not in DECODERS:
-        hint = _did_you_mean(decoder, DECODERS) if isinstance(decoder, str) else ""
-        raise DatasetError(
-            f"Invalid value for the 'decoder' parameter. Allowed values are "
-            f"{', '.join(map(repr, DECODERS))}, but got {decoder!r} instead{hint}"
-        )
-    if isinstance(search_subsample, bool) or not isinstance(search_subsample, int) \
-            or search_subsample < 1:
-        raise DatasetError(
-            f"Invalid value for the 'search_subsample' parameter: expected an integer >= 1, "
-            f"got {search_subsample!r}"
-        )
+    check_option("decoder", decoder, DECODERS, error=DatasetError)
+    search_subsample = check_int(
+        "search_subsample", search_subsample, minimum=1, error=DatasetError,
+        message="Invalid value for the '{name}' parameter: expected {expected}, got {value!r}")
     extractor = EMGFeatures(window=window, step=step, features=features, threshold=threshold,
                             ar_order=ar_order)
     try:

@@ -9,14 +9,17 @@ from typing import Any
 
 import numpy as np
 
-from ..base import DeviceError, SampleBlock
-from .transport import LineTransport, SampleBuffer, check_positive
+from handlab.models.checks import INVALID_VALUE, check_positive
+
+from ..base import SampleBlock
+from ..errors import DeviceError, DeviceIOError, DeviceValueError
+from .transport import LineTransport, SampleBuffer
 
 __all__ = ["SerialDevice", "LINK_OPTIONS"]
 
 logger = logging.getLogger(__name__)
 
-#: keyword options a driver passes on to :class:`~devices.serial.transport.LineTransport`
+#: keyword options a driver passes on to :class:`~handlab.devices.serial.transport.LineTransport`
 LINK_OPTIONS = ("boot_timeout_s", "reply_timeout_s", "stall_timeout_s", "keepalive_s",
                 "reconnect_delay_s", "reconnect_max_delay_s", "serial_options")
 
@@ -40,10 +43,11 @@ class SerialDevice:
                    buffer_s: float, link: dict[str, Any]) -> None:
         unknown = sorted(set(link) - set(LINK_OPTIONS))
         if unknown:
-            raise DeviceError(f"{self.role}: unknown option(s) {', '.join(map(repr, unknown))} "
-                              f"for the {self.driver} driver; expected any of "
-                              f"{', '.join(LINK_OPTIONS)}")
-        self.buffer_s = check_positive("buffer_s", buffer_s)
+            raise DeviceValueError(f"{self.role}: unknown option(s) "
+                                   f"{', '.join(map(repr, unknown))} for the {self.driver} "
+                                   f"driver; expected any of {', '.join(LINK_OPTIONS)}")
+        self.buffer_s = check_positive("buffer_s", buffer_s, error=DeviceValueError,
+                                       message=INVALID_VALUE, expected="a positive number")
         self._link = LineTransport(port, self.kind, role=self.role, clock=clock,
                                    baudrate=baudrate, on_data=self._on_line,
                                    stream=self.stream_channels is not None, **link)
@@ -86,9 +90,9 @@ class SerialDevice:
         looser = [f"{name} {mine:g} > {theirs:g}" for name, mine, theirs in self._caps()
                   if theirs is not None and mine > theirs + 1e-9]
         if looser:
-            raise DeviceError(f"{self.role}: the device on {self.port} has stricter caps than "
-                              f"the session's limits ({', '.join(looser)}); lower the limits "
-                              "in the session script to the device's")
+            raise DeviceIOError(f"{self.role}: the device on {self.port} has stricter caps than "
+                                f"the session's limits ({', '.join(looser)}); lower the limits "
+                                "in the session script to the device's")
 
     def close(self) -> None:
         """Safe state, then close the link."""
@@ -167,11 +171,11 @@ class SerialDevice:
 
     def _send_safe(self, tag: str, *args: Any) -> None:
         """Send a safe-state command ahead of anything queued; if the link is down, say so
-        (:class:`DeviceError`): the device's own watchdog makes it safe within its timeout."""
+        (:class:`DeviceIOError`): the device's own watchdog makes it safe within its timeout."""
         if not self._send(tag, *args, urgent=True):
-            raise DeviceError(f"{self.role}: the safe-state command {tag} could not be sent to "
-                              f"{self.port} (the link is down); the device's own watchdog puts "
-                              "it in its safe state when the computer falls silent")
+            raise DeviceIOError(f"{self.role}: the safe-state command {tag} could not be sent to "
+                                f"{self.port} (the link is down); the device's own watchdog puts "
+                                "it in its safe state when the computer falls silent")
 
     def _harmless_command(self) -> tuple[str, tuple[Any, ...]] | None:
         """A command that changes nothing physical, to see whether the actuator answers."""
@@ -197,7 +201,8 @@ class SerialDevice:
             ``gaps``, ``missing_samples``, ``max_interval_s``; and ``bad_lines``,
             ``reconnects`` during the check.
         """
-        duration_s = check_positive("duration_s", duration_s)
+        duration_s = check_positive("duration_s", duration_s, error=DeviceValueError,
+                                    message=INVALID_VALUE, expected="a positive number")
         res: dict[str, Any] = {"driver": self.driver, "role": self.role, "port": self.port,
                                "ok": False, "errors": []}
         opened_here = not self.is_open

@@ -3,7 +3,7 @@
 :class:`LineDeviceEmulator` does what every handlab device does (``PROTOCOLS.md`` sections 1-3):
 framing and checksum (its own code, written from the document, not the host's), reset when the
 host opens the port, boot delay, ``HELLO``, the common commands, streaming, the host watchdog,
-and fault injection. The device emulators are in :mod:`devices.serial.emulators`.
+and fault injection. The device emulators are in :mod:`handlab.devices.serial.emulators`.
 """
 
 from __future__ import annotations

@@ -80,7 +80,7 @@ class SoftGloveEmulator(LineDeviceEmulator):
 class SmartGloveEmulator(LineDeviceEmulator):
     """Smart-glove Arduino: flex index, flex middle (ADS1015 codes), thumb FSR (10-bit).
 
-    Samples are the lines of :mod:`devices.smart_glove` (``S,seq,t_ms,index,middle,fsr*hh``).
+    Samples are the lines of :mod:`handlab.devices.smart_glove` (``S,seq,t_ms,index,middle,fsr*hh``).
     Like the firmware, it streams from boot (``stream_on_boot``) and also answers the common
     commands. ``codes`` (callable of time, returning the three codes) sets the readings.
     """

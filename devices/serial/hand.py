@@ -1,7 +1,7 @@
 """A robotic or prosthetic hand controller on a serial port (``PROTOCOLS.md`` section 4.5).
 
-A :class:`~devices.base.HandActuator`: ``command_joint_velocity`` (velocity cap of
-:class:`~devices.safety.HandLimits` applied by the base class) sends ``V``; the controller's
+A :class:`~handlab.devices.base.HandActuator`: ``command_joint_velocity`` (velocity cap of
+:class:`~handlab.devices.safety.HandLimits` applied by the base class) sends ``V``; the controller's
 state stream (``H`` lines: joint angles, then fingertip forces or base-joint torques) gives
 :meth:`SerialHand.joint_positions` and :meth:`SerialHand.read_forces`. ``safe_state`` sends
 ``HOLD`` or ``OPEN`` (the ``safe`` parameter) ahead of anything queued.
@@ -15,9 +15,11 @@ from typing import Any
 
 import numpy as np
 
-from ..base import DeviceError, HandActuator, SampleBlock
+from ..base import HandActuator, SampleBlock
+from ..errors import DeviceIOError, DeviceValueError
 from ..safety import HandLimits
 from .device import SerialDevice
+from .lineproto import LineProtocolError
 from .transport import SampleBuffer
 
 __all__ = ["SerialHand", "HAND_SAFE_ACTIONS"]
@@ -51,7 +53,7 @@ class SerialHand(SerialDevice, HandActuator):
     buffer_s : float
         State samples kept for a reader that does not read (s).
     **link
-        Options of :class:`~devices.serial.transport.LineTransport`.
+        Options of :class:`~handlab.devices.serial.transport.LineTransport`.
     """
 
     driver = "serial-hand"
@@ -62,11 +64,11 @@ class SerialHand(SerialDevice, HandActuator):
                  safe: str = "hold", clock: Callable[[], float] | None = None,
                  baudrate: int = 115200, buffer_s: float = 30.0, **link: Any) -> None:
         if isinstance(n_joints, bool) or not isinstance(n_joints, int) or n_joints < 1:
-            raise DeviceError(f"{role}: Invalid value for the 'n_joints' parameter: expected a "
-                              f"positive integer, but got {n_joints!r} instead.")
+            raise DeviceValueError(f"{role}: Invalid value for the 'n_joints' parameter: "
+                                   f"expected a positive integer, but got {n_joints!r} instead.")
         if safe not in HAND_SAFE_ACTIONS:
-            raise DeviceError(f"{role}: Invalid value for the 'safe' parameter. Allowed values "
-                              f"are 'hold', 'open', but got {safe!r} instead.")
+            raise DeviceValueError(f"{role}: Invalid value for the 'safe' parameter. Allowed "
+                                   f"values are 'hold', 'open', but got {safe!r} instead.")
         HandActuator.__init__(self, role, n_joints, limits or HandLimits())
         self.safe_action = safe
         self.force_channels = list(force_channels) if force_channels is not None else None
@@ -85,18 +87,19 @@ class SerialHand(SerialDevice, HandActuator):
         ident = self._link.identity
         assert ident is not None
         if ident.n_channels != self.n_joints:
-            raise DeviceError(f"{self.role}: the hand on {self.port} has {ident.n_channels} "
-                              f"joints; the driver was configured for {self.n_joints}")
+            raise DeviceIOError(f"{self.role}: the hand on {self.port} has {ident.n_channels} "
+                                f"joints; the driver was configured for {self.n_joints}")
         try:
             n_forces, self.force_unit = int(ident.extra[0]), ident.extra[1]
         except (IndexError, ValueError):
-            raise DeviceError(f"{self.role}: the hand on {self.port} answered ID without the "
-                              f"force channels and unit (got {' '.join(ident.extra)!r})") from None
+            raise DeviceIOError(f"{self.role}: the hand on {self.port} answered ID without the "
+                                f"force channels and unit (got {' '.join(ident.extra)!r})") \
+                from None
         if self.force_channels is None:
             self.force_channels = [f"f{i}" for i in range(n_forces)]
         elif len(self.force_channels) != n_forces:
-            raise DeviceError(f"{self.role}: the hand on {self.port} reports {n_forces} force "
-                              f"channels; force_channels names {len(self.force_channels)}")
+            raise DeviceIOError(f"{self.role}: the hand on {self.port} reports {n_forces} force "
+                                f"channels; force_channels names {len(self.force_channels)}")
         self._forces = SampleBuffer(n_forces, int(self._buffer_s * STATE_RATE_HZ))
 
     def _caps(self) -> list[tuple[str, float, float | None]]:
@@ -115,8 +118,8 @@ class SerialHand(SerialDevice, HandActuator):
         values = [float(x) for x in fields[2:]]
         nj = self.n_joints
         if len(values) != nj + self._forces.n_channels:
-            raise ValueError(f"{len(values)} values; expected {nj} joint angles and "
-                             f"{self._forces.n_channels} forces")
+            raise LineProtocolError(f"{len(values)} values; expected {nj} joint angles and "
+                                    f"{self._forces.n_channels} forces")
         with self._q_lock:
             self._q = np.asarray(values[:nj])
         if self._buffer is not None:

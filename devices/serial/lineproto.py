@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Iterable
 
-from ..base import DeviceError
+from ..errors import DeviceValueError
 
 __all__ = ["PROTOCOL_VERSION", "MAX_LINE_BYTES", "LineProtocolError", "checksum",
            "format_field", "format_line", "parse_line", "LineAssembler"]
@@ -18,8 +18,15 @@ PROTOCOL_VERSION = 1
 MAX_LINE_BYTES = 192
 
 
-class LineProtocolError(DeviceError, ValueError):
-    """A line does not follow the handlab line protocol."""
+class LineProtocolError(DeviceValueError):
+    """A line does not follow the handlab line protocol.
+
+    Raised by :func:`parse_line` for a line without a valid checksum, with empty fields or
+    not ASCII, by :func:`format_line` for a field or message that cannot be sent, and by the
+    drivers for a data line with the wrong number of values. The link counts such lines as
+    bad lines and goes on. A :class:`~handlab.devices.errors.DeviceValueError`, hence a
+    :class:`ValueError`.
+    """
 
 
 def checksum(payload: bytes) -> int:

@@ -1,11 +1,11 @@
 """The HIT/DLR Prosthetic Hand II layout on a serial port (paper 001; ``PROTOCOLS.md``
 section 4.5).
 
-A :class:`~devices.base.ProstheticHand` on a controller that speaks the handlab ``hand``
+A :class:`~handlab.devices.base.ProstheticHand` on a controller that speaks the handlab ``hand``
 protocol: ``preshape`` sends ``PRESHAPE``, ``close_fingers`` (closing force per motor, cap of
-:class:`~devices.safety.ProstheticHandLimits` applied by the base class) ``CLOSE``,
+:class:`~handlab.devices.safety.ProstheticHandLimits` applied by the base class) ``CLOSE``,
 ``open_hand`` ``OPEN``; positions and base-joint torques come from the ``H`` stream. The
-instruction frames of the paper's Table 5 (:mod:`devices.hitdlr`) are sent by name with
+instruction frames of the paper's Table 5 (:mod:`handlab.devices.hitdlr`) are sent by name with
 :meth:`SerialProstheticHand.instruction`.
 """
 
@@ -17,11 +17,13 @@ from typing import Any
 
 import numpy as np
 
-from ..base import DeviceError, ProstheticHand
+from ..base import ProstheticHand
+from ..errors import DeviceIOError, DeviceValueError
 from ..hitdlr import INSTRUCTION_FRAMES
 from ..safety import ProstheticHandLimits
 from .device import SerialDevice
 from .hand import HAND_SAFE_ACTIONS
+from .lineproto import LineProtocolError
 
 __all__ = ["SerialProstheticHand"]
 
@@ -49,7 +51,7 @@ class SerialProstheticHand(SerialDevice, ProstheticHand):
     buffer_s : float
         State samples kept for a reader that does not read (s).
     **link
-        Options of :class:`~devices.serial.transport.LineTransport`.
+        Options of :class:`~handlab.devices.serial.transport.LineTransport`.
     """
 
     driver = "hitdlr-hand"
@@ -61,8 +63,8 @@ class SerialProstheticHand(SerialDevice, ProstheticHand):
                  clock: Callable[[], float] | None = None, baudrate: int = 115200,
                  buffer_s: float = 30.0, **link: Any) -> None:
         if safe not in HAND_SAFE_ACTIONS:
-            raise DeviceError(f"{role}: Invalid value for the 'safe' parameter. Allowed values "
-                              f"are 'hold', 'open', but got {safe!r} instead.")
+            raise DeviceValueError(f"{role}: Invalid value for the 'safe' parameter. Allowed "
+                                   f"values are 'hold', 'open', but got {safe!r} instead.")
         ProstheticHand.__init__(self, role, list(motors), limits or ProstheticHandLimits())
         self.safe_action = safe
         self.safe_mode = safe
@@ -85,16 +87,16 @@ class SerialProstheticHand(SerialDevice, ProstheticHand):
         try:
             n_torques, unit = int(ident.extra[0]), ident.extra[1]
         except (IndexError, ValueError):
-            raise DeviceError(f"{self.role}: the hand on {self.port} answered ID without its "
-                              f"torque channels and unit (got {' '.join(ident.extra)!r})") \
+            raise DeviceIOError(f"{self.role}: the hand on {self.port} answered ID without its "
+                                f"torque channels and unit (got {' '.join(ident.extra)!r})") \
                 from None
         if ident.n_channels != n or n_torques != n:
-            raise DeviceError(f"{self.role}: the hand on {self.port} has {ident.n_channels} "
-                              f"motors and {n_torques} torque sensors; the driver was "
-                              f"configured for {n} ({', '.join(self.motors)})")
+            raise DeviceIOError(f"{self.role}: the hand on {self.port} has {ident.n_channels} "
+                                f"motors and {n_torques} torque sensors; the driver was "
+                                f"configured for {n} ({', '.join(self.motors)})")
         if unit != "Nm":
-            raise DeviceError(f"{self.role}: the hand on {self.port} measures {unit!r}; the "
-                              "prosthetic-hand role needs base-joint torques ('Nm')")
+            raise DeviceIOError(f"{self.role}: the hand on {self.port} measures {unit!r}; the "
+                                "prosthetic-hand role needs base-joint torques ('Nm')")
 
     # -- stream --------------------------------------------------------------------------------
 
@@ -104,7 +106,8 @@ class SerialProstheticHand(SerialDevice, ProstheticHand):
         values = [float(x) for x in fields[2:]]
         n = len(self.motors)
         if len(values) != 2 * n:
-            raise ValueError(f"{len(values)} values; expected {n} positions and {n} torques")
+            raise LineProtocolError(f"{len(values)} values; expected {n} positions and {n} "
+                                    "torques")
         with self._state_lock:
             self._q = np.asarray(values[:n])
             self._tau = np.asarray(values[n:])
@@ -156,13 +159,13 @@ class SerialProstheticHand(SerialDevice, ProstheticHand):
 
         Raises
         ------
-        DeviceError
-            ``name`` is not one of the frames of :data:`devices.hitdlr.INSTRUCTION_FRAMES`.
+        DeviceValueError
+            ``name`` is not one of the frames of :data:`handlab.devices.hitdlr.INSTRUCTION_FRAMES`.
         """
         frame = INSTRUCTION_FRAMES.get(name) if isinstance(name, str) else None
         if frame is None:
-            raise DeviceError(f"{self.role}: unknown instruction {name!r}; expected one of "
-                              f"{', '.join(INSTRUCTION_FRAMES)}")
+            raise DeviceValueError(f"{self.role}: unknown instruction {name!r}; expected one of "
+                                   f"{', '.join(INSTRUCTION_FRAMES)}")
         self.instructions.append((name, frame))
         if name == "unclench":
             return self._send("FRAME", frame, key="MOVE")

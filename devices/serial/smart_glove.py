@@ -1,11 +1,11 @@
 """The smart-glove Arduino on a serial port (paper 003; ``PROTOCOLS.md`` section 4.2).
 
-A :class:`~devices.base.SmartGloveSource`. The sample lines are the smart glove's own format,
-defined once in :mod:`devices.smart_glove` (``S,seq,t_ms,index,middle,fsr*hh``) and parsed
-with its :func:`~devices.smart_glove.parse_line`; the handlab reference firmware also answers
+A :class:`~handlab.devices.base.SmartGloveSource`. The sample lines are the smart glove's own format,
+defined once in :mod:`handlab.devices.smart_glove` (``S,seq,t_ms,index,middle,fsr*hh``) and parsed
+with its :func:`~handlab.devices.smart_glove.parse_line`; the handlab reference firmware also answers
 the common commands of the line protocol (``PING``, ``ID``, ``START``, ``STOP``), so the driver
 can check what is on the port and see a stalled board. ``handshake=False`` reads a board that
-only prints sample lines (any sketch that follows :mod:`devices.smart_glove`).
+only prints sample lines (any sketch that follows :mod:`handlab.devices.smart_glove`).
 """
 
 from __future__ import annotations
@@ -44,7 +44,7 @@ class SerialSmartGlove(SerialDevice, SmartGloveSource):
     buffer_s : float
         Samples kept for a reader that does not read (s).
     **link
-        Options of :class:`~devices.serial.transport.LineTransport`.
+        Options of :class:`~handlab.devices.serial.transport.LineTransport`.
     """
 
     driver = "smart-glove"

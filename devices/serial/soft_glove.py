@@ -1,7 +1,7 @@
 """The soft-glove control box on a serial port (paper 000; ``PROTOCOLS.md`` section 4.1).
 
-A :class:`~devices.base.GloveActuator`: ``command_forces`` (per-finger cap of
-:class:`~devices.safety.GloveLimits` applied by the base class) sends ``F``; the box's FSR
+A :class:`~handlab.devices.base.GloveActuator`: ``command_forces`` (per-finger cap of
+:class:`~handlab.devices.safety.GloveLimits` applied by the base class) sends ``F``; the box's FSR
 stream (``S`` lines, 2 Hz) is read with ``read_fsr``; ``safe_state`` sends 0 N on every finger
 ahead of anything queued.
 """
@@ -11,9 +11,11 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 from typing import Any
 
-from ..base import DeviceError, GloveActuator, SampleBlock
+from ..base import GloveActuator, SampleBlock
+from ..errors import DeviceIOError
 from ..safety import GloveLimits
 from .device import SerialDevice
+from .lineproto import LineProtocolError
 
 __all__ = ["SerialSoftGlove", "FSR_RATE_HZ"]
 
@@ -43,7 +45,7 @@ class SerialSoftGlove(SerialDevice, GloveActuator):
     **link
         ``boot_timeout_s``, ``reply_timeout_s``, ``stall_timeout_s``, ``keepalive_s``,
         ``reconnect_delay_s``, ``reconnect_max_delay_s``, ``serial_options``
-        (:class:`~devices.serial.transport.LineTransport`).
+        (:class:`~handlab.devices.serial.transport.LineTransport`).
     """
 
     driver = "soft-glove"
@@ -64,9 +66,9 @@ class SerialSoftGlove(SerialDevice, GloveActuator):
     def _check_identity(self) -> None:
         ident = self._link.identity
         if ident is not None and ident.n_channels != len(self.fingers):
-            raise DeviceError(f"{self.role}: the glove box on {self.port} has "
-                              f"{ident.n_channels} fingers; the driver was configured for "
-                              f"{len(self.fingers)} ({', '.join(self.fingers)})")
+            raise DeviceIOError(f"{self.role}: the glove box on {self.port} has "
+                                f"{ident.n_channels} fingers; the driver was configured for "
+                                f"{len(self.fingers)} ({', '.join(self.fingers)})")
 
     @property
     def firmware_max_force_n(self) -> float | None:
@@ -79,7 +81,7 @@ class SerialSoftGlove(SerialDevice, GloveActuator):
             return None
         values = [float(x) for x in fields[2:]]
         if len(values) != len(self.fingers):
-            raise ValueError(f"{len(values)} FSR values; expected {len(self.fingers)}")
+            raise LineProtocolError(f"{len(values)} FSR values; expected {len(self.fingers)}")
         return values
 
     def _write_forces(self, forces_n: list[float]) -> None:

@@ -1,7 +1,7 @@
 """The electrotactile stimulator on a serial port (paper 001; ``PROTOCOLS.md`` section 4.3).
 
-An :class:`~devices.base.ElectrotactileStimulator`: ``stimulate(channel, grade)``,
-``set_grades`` and ``request`` pass through :class:`~devices.safety.StimulationLimits` in the
+An :class:`~handlab.devices.base.ElectrotactileStimulator`: ``stimulate(channel, grade)``,
+``set_grades`` and ``request`` pass through :class:`~handlab.devices.safety.StimulationLimits` in the
 base class, then one ``STIM`` line per channel goes out (the latest per channel wins when the
 link is busy); ``off`` and ``safe_state`` send ``OFF`` ahead of anything queued.
 """
@@ -11,7 +11,8 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 from typing import Any
 
-from ..base import DeviceError, ElectrotactileStimulator
+from ..base import ElectrotactileStimulator
+from ..errors import DeviceIOError
 from ..safety import StimulationCommand, StimulationLimits
 from .device import SerialDevice
 
@@ -40,7 +41,7 @@ class SerialStimulator(SerialDevice, ElectrotactileStimulator):
         Accepted for a uniform signature (the stimulator has no stream).
     baudrate : int
     **link
-        Options of :class:`~devices.serial.transport.LineTransport`.
+        Options of :class:`~handlab.devices.serial.transport.LineTransport`.
     """
 
     driver = "stimulator"
@@ -62,14 +63,14 @@ class SerialStimulator(SerialDevice, ElectrotactileStimulator):
         ident = self._link.identity
         assert ident is not None
         if ident.n_channels != len(self.channels):
-            raise DeviceError(f"{self.role}: the stimulator on {self.port} has "
-                              f"{ident.n_channels} channels; the driver was configured for "
-                              f"{len(self.channels)} ({', '.join(self.channels)})")
+            raise DeviceIOError(f"{self.role}: the stimulator on {self.port} has "
+                                f"{ident.n_channels} channels; the driver was configured for "
+                                f"{len(self.channels)} ({', '.join(self.channels)})")
         try:
             imax, vmax, fmax, dmax = (float(x) for x in ident.extra[:4])
         except ValueError:
-            raise DeviceError(f"{self.role}: the stimulator on {self.port} answered ID without "
-                              f"its caps (got {' '.join(ident.extra)!r})") from None
+            raise DeviceIOError(f"{self.role}: the stimulator on {self.port} answered ID without "
+                                f"its caps (got {' '.join(ident.extra)!r})") from None
         lim = self.limits
         looser = [f"{name} {mine:g} > {theirs:g}" for name, mine, theirs in (
             ("max_current_ma", lim.max_current_ma, imax),
@@ -77,9 +78,9 @@ class SerialStimulator(SerialDevice, ElectrotactileStimulator):
             ("max_frequency_hz", lim.max_frequency_hz, fmax),
             ("max_duty", lim.max_duty, dmax)) if mine > theirs + 1e-9]
         if looser:
-            raise DeviceError(f"{self.role}: the stimulator on {self.port} has stricter caps "
-                              f"than the session's limits ({', '.join(looser)}); lower the "
-                              "limits in the session script to the stimulator's")
+            raise DeviceIOError(f"{self.role}: the stimulator on {self.port} has stricter caps "
+                                f"than the session's limits ({', '.join(looser)}); lower the "
+                                "limits in the session script to the stimulator's")
 
     def _write_channel(self, command: StimulationCommand) -> None:
         c = command

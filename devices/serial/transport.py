@@ -17,8 +17,8 @@ from __future__ import annotations
 
 import concurrent.futures
 import errno
+import functools
 import logging
-import math
 import threading
 import time
 from collections import deque
@@ -28,10 +28,13 @@ from typing import Any
 
 import numpy as np
 
-from ..base import DeviceError, SampleBlock
+from handlab.models.checks import INVALID_VALUE, check_positive
+
+from ..base import SampleBlock
+from ..errors import DeviceError, DeviceIOError, DeviceTypeError, DeviceValueError
 from .lineproto import PROTOCOL_VERSION, LineAssembler, LineProtocolError, format_line, parse_line
 
-__all__ = ["LineTransport", "SampleBuffer", "DeviceIdentity", "check_positive"]
+__all__ = ["LineTransport", "SampleBuffer", "DeviceIdentity"]
 
 logger = logging.getLogger(__name__)
 
@@ -41,13 +44,9 @@ _MAX_QUEUE = 32
 _CLOSE_FLUSH_S = 1.0
 
 
-def check_positive(param: str, value: object) -> float:
-    """``value`` as a float, or a :class:`DeviceError` naming ``param``."""
-    if isinstance(value, bool) or not isinstance(value, (int, float)) \
-            or not math.isfinite(value) or value <= 0:
-        raise DeviceError(f"Invalid value for the '{param}' parameter: expected a positive "
-                          f"number, but got {value!r} instead.")
-    return float(value)
+#: ``_positive(param, value)``: ``value`` as a float > 0, or a DeviceValueError naming ``param``
+_positive = functools.partial(check_positive, error=DeviceValueError, message=INVALID_VALUE,
+                              expected="a positive number")
 
 
 @dataclass(frozen=True)
@@ -166,14 +165,15 @@ class LineTransport:
                  raw_line: Callable[[bytes, float], bool] | None = None,
                  handshake: bool = True) -> None:
         if not isinstance(port, str) or not port:
-            raise DeviceError(f"{role}: Invalid value for the 'port' parameter: expected a port "
-                              f"name or URL such as '/dev/ttyACM0', but got {port!r} instead.")
+            raise DeviceValueError(f"{role}: Invalid value for the 'port' parameter: expected a "
+                                   f"port name or URL such as '/dev/ttyACM0', but got {port!r} "
+                                   "instead.")
         if isinstance(baudrate, bool) or not isinstance(baudrate, int) or baudrate <= 0:
-            raise DeviceError(f"{role}: Invalid value for the 'baudrate' parameter: expected a "
-                              f"positive integer, but got {baudrate!r} instead.")
+            raise DeviceValueError(f"{role}: Invalid value for the 'baudrate' parameter: "
+                                   f"expected a positive integer, but got {baudrate!r} instead.")
         if clock is not None and not callable(clock):
-            raise DeviceError(f"{role}: clock must be a callable returning session seconds; "
-                              f"got {clock!r}")
+            raise DeviceTypeError(f"{role}: clock must be a callable returning session seconds; "
+                                  f"got {clock!r}")
         self.port = port
         self.kind = kind
         self.role = role
@@ -181,13 +181,12 @@ class LineTransport:
         self.baudrate = baudrate
         self.on_data = on_data
         self.stream = stream
-        self.boot_timeout_s = check_positive("boot_timeout_s", boot_timeout_s)
-        self.reply_timeout_s = check_positive("reply_timeout_s", reply_timeout_s)
-        self.stall_timeout_s = check_positive("stall_timeout_s", stall_timeout_s)
-        self.keepalive_s = check_positive("keepalive_s", keepalive_s)
-        self.reconnect_delay_s = check_positive("reconnect_delay_s", reconnect_delay_s)
-        self.reconnect_max_delay_s = max(check_positive("reconnect_max_delay_s",
-                                                        reconnect_max_delay_s),
+        self.boot_timeout_s = _positive("boot_timeout_s", boot_timeout_s)
+        self.reply_timeout_s = _positive("reply_timeout_s", reply_timeout_s)
+        self.stall_timeout_s = _positive("stall_timeout_s", stall_timeout_s)
+        self.keepalive_s = _positive("keepalive_s", keepalive_s)
+        self.reconnect_delay_s = _positive("reconnect_delay_s", reconnect_delay_s)
+        self.reconnect_max_delay_s = max(_positive("reconnect_max_delay_s", reconnect_max_delay_s),
                                          self.reconnect_delay_s)
         self.serial_options = dict(serial_options or {})
         self.raw_line = raw_line
@@ -226,7 +225,7 @@ class LineTransport:
 
     def open(self) -> None:
         """Open the port, wait for the device to boot, check its identity, start the I/O
-        thread. Raises :class:`DeviceError` naming the port when any of it fails."""
+        thread. Raises :class:`DeviceIOError` naming the port when any of it fails."""
         if self._thread is not None:
             return
         self._stop.clear()
@@ -270,21 +269,21 @@ class LineTransport:
         """Send a command and wait for its reply; return the fields after ``OK SEQ``.
 
         Blocks (up to ``reply_timeout_s``): for set-up and checks, not for the control loop.
-        Raises :class:`DeviceError` when the device refuses (``ERR``), does not answer in time,
+        Raises :class:`DeviceIOError` when the device refuses (``ERR``), does not answer in time,
         or the link is down.
         """
         if threading.current_thread() is self._thread:
-            raise DeviceError(f"{self.role}: request() cannot run on the serial I/O thread")
+            raise DeviceIOError(f"{self.role}: request() cannot run on the serial I/O thread")
         fut: concurrent.futures.Future = concurrent.futures.Future()
         if not self._enqueue(_Outgoing(tag, args, fut), False):
-            raise DeviceError(f"{self.role}: cannot send {tag} to {self.port}: the device is "
-                              "not connected")
+            raise DeviceIOError(f"{self.role}: cannot send {tag} to {self.port}: the device is "
+                                "not connected")
         wait = self.reply_timeout_s + 0.5      # the I/O thread fails it after reply_timeout_s
         try:
             return fut.result(wait)
         except concurrent.futures.TimeoutError:
-            raise DeviceError(f"{self.role}: no reply to {tag} from {self.port} within "
-                              f"{wait:g} s") from None
+            raise DeviceIOError(f"{self.role}: no reply to {tag} from {self.port} within "
+                                f"{wait:g} s") from None
 
     def stats(self) -> dict[str, Any]:
         """Counters since construction: lines, samples, bad_lines, overlong_lines, gaps,
@@ -304,8 +303,8 @@ class LineTransport:
         try:
             import serial
         except ImportError as exc:
-            raise DeviceError(f"{self.role}: opening {self.port!r} needs the 'pyserial' "
-                              "package, which is not installed (pip install pyserial)") from exc
+            raise DeviceIOError(f"{self.role}: opening {self.port!r} needs the 'pyserial' "
+                                "package, which is not installed (pip install pyserial)") from exc
         options = dict(self.serial_options)
         if "://" not in self.port:
             # a device path: lock it, so that a second program cannot talk to the device too
@@ -322,8 +321,8 @@ class LineTransport:
                   or "exclusively lock" in str(exc) or "busy" in str(exc).lower()):
                 hint = ("the port is busy: another program (a serial monitor, another handlab) "
                         "has it open; close that program and try again")
-            raise DeviceError(f"{self.role}: cannot open serial port {self.port!r}: {exc}; "
-                              f"{hint}") from exc
+            raise DeviceIOError(f"{self.role}: cannot open serial port {self.port!r}: {exc}; "
+                                f"{hint}") from exc
 
     def _connect(self) -> None:
         ser = self._open_port()
@@ -346,8 +345,8 @@ class LineTransport:
         except (DeviceError, _LinkLost) as exc:
             self._close_port()
             if isinstance(exc, _LinkLost):
-                raise DeviceError(f"{self.role}: serial port {self.port!r} failed during the "
-                                  f"handshake: {exc}") from exc
+                raise DeviceIOError(f"{self.role}: serial port {self.port!r} failed during the "
+                                    f"handshake: {exc}") from exc
             raise
         self._last_counter = None
         self._last_rx = self._last_tx = time.monotonic()
@@ -357,16 +356,16 @@ class LineTransport:
 
     def _parse_identity(self, fields: list[str]) -> DeviceIdentity:
         if len(fields) < 4:
-            raise DeviceError(f"{self.role}: the device on {self.port} answered ID with "
-                              f"{' '.join(fields)!r}; expected KIND FW PROTO NCH")
+            raise DeviceIOError(f"{self.role}: the device on {self.port} answered ID with "
+                                f"{' '.join(fields)!r}; expected KIND FW PROTO NCH")
         kind, fw, proto, nch, *extra = fields
         if kind != self.kind:
-            raise DeviceError(f"{self.role}: the device on {self.port} is a {kind!r}, not a "
-                              f"{self.kind!r}; check which port each device is on")
+            raise DeviceIOError(f"{self.role}: the device on {self.port} is a {kind!r}, not a "
+                                f"{self.kind!r}; check which port each device is on")
         if proto != str(PROTOCOL_VERSION) or not nch.isdigit():
-            raise DeviceError(f"{self.role}: the {kind} on {self.port} speaks protocol {proto} "
-                              f"(firmware {fw}); this handlab speaks protocol {PROTOCOL_VERSION}: "
-                              "flash the firmware from devices/firmware/")
+            raise DeviceIOError(f"{self.role}: the {kind} on {self.port} speaks protocol "
+                                f"{proto} (firmware {fw}); this handlab speaks protocol "
+                                f"{PROTOCOL_VERSION}: flash the firmware from devices/firmware/")
         return DeviceIdentity(kind, fw, int(proto), int(nch), tuple(extra))
 
     def _await_boot(self) -> None:
@@ -381,10 +380,10 @@ class LineTransport:
             if now >= deadline:
                 got = (f"; it sent {len(seen)} unreadable lines such as {seen[0]!r} (wrong baud "
                        "rate?)" if seen else "; it sent nothing")
-                raise DeviceError(f"{self.role}: no answer from {self.port} within "
-                                  f"{self.boot_timeout_s:g} s: expected handlab {self.kind} "
-                                  f"firmware (protocol {PROTOCOL_VERSION}) at {self.baudrate} "
-                                  f"baud{got}")
+                raise DeviceIOError(f"{self.role}: no answer from {self.port} within "
+                                    f"{self.boot_timeout_s:g} s: expected handlab {self.kind} "
+                                    f"firmware (protocol {PROTOCOL_VERSION}) at {self.baudrate} "
+                                    f"baud{got}")
             if now >= next_ping:
                 pings.add(self._write_now("PING"))
                 next_ping = now + _BOOT_PING_S
@@ -401,8 +400,8 @@ class LineTransport:
             if time.monotonic() >= deadline:
                 got = (f"; it sent {len(seen)} unreadable lines such as {seen[0]!r} (wrong baud "
                        "rate?)" if seen else "; it sent nothing")
-                raise DeviceError(f"{self.role}: no {self.kind} sample from {self.port} within "
-                                  f"{self.boot_timeout_s:g} s at {self.baudrate} baud{got}")
+                raise DeviceIOError(f"{self.role}: no {self.kind} sample from {self.port} within "
+                                    f"{self.boot_timeout_s:g} s at {self.baudrate} baud{got}")
             self._read_lines(seen)
 
     def _exchange(self, tag: str, *args: Any) -> list[str]:
@@ -413,11 +412,11 @@ class LineTransport:
             for fields in self._read_lines(None):
                 if fields[0] in ("OK", "ERR") and len(fields) > 1 and fields[1] == str(seq):
                     if fields[0] == "ERR":
-                        raise DeviceError(f"{self.role}: the device on {self.port} refused "
-                                          f"{tag}: {' '.join(fields[2:])}")
+                        raise DeviceIOError(f"{self.role}: the device on {self.port} refused "
+                                            f"{tag}: {' '.join(fields[2:])}")
                     return fields[2:]
-        raise DeviceError(f"{self.role}: no reply to {tag} from {self.port} within "
-                          f"{self.reply_timeout_s:g} s")
+        raise DeviceIOError(f"{self.role}: no reply to {tag} from {self.port} within "
+                            f"{self.reply_timeout_s:g} s")
 
     def _read_lines(self, bad: list[bytes] | None) -> list[list[str]]:
         """Read what is there (up to the read timeout); data lines go to ``on_data``."""
@@ -520,7 +519,7 @@ class LineTransport:
                 for old in self._queue:
                     self._counts["dropped_commands"] += 1
                     if old.future is not None:
-                        old.future.set_exception(DeviceError(
+                        old.future.set_exception(DeviceIOError(
                             f"{self.role}: {old.tag} was superseded by {out.tag}"))
                 self._queue.clear()
                 self._queue.append(out)
@@ -533,7 +532,7 @@ class LineTransport:
                     old = self._queue.popleft()
                     self._counts["dropped_commands"] += 1
                     if old.future is not None:
-                        old.future.set_exception(DeviceError(
+                        old.future.set_exception(DeviceIOError(
                             f"{self.role}: {old.tag} dropped: the command queue is full"))
                 self._queue.append(out)
         self._wake()
@@ -592,7 +591,7 @@ class LineTransport:
                 p = self._pending.pop(s)
                 self._counts["missed_replies"] += 1
                 if p.future is not None:
-                    p.future.set_exception(DeviceError(
+                    p.future.set_exception(DeviceIOError(
                         f"{self.role}: no reply to {p.text!r} from {self.port} within "
                         f"{self.reply_timeout_s:g} s"))
         if now - self._last_rx > self.stall_timeout_s:
@@ -635,9 +634,9 @@ class LineTransport:
             logger.warning("%s: the device on %s refused %s: %s", self.role, self.port, what,
                            " ".join(fields[2:]))
             if p is not None and p.future is not None:
-                p.future.set_exception(DeviceError(f"{self.role}: the device on {self.port} "
-                                                   f"refused {p.text!r}: "
-                                                   f"{' '.join(fields[2:])}"))
+                p.future.set_exception(DeviceIOError(f"{self.role}: the device on {self.port} "
+                                                     f"refused {p.text!r}: "
+                                                     f"{' '.join(fields[2:])}"))
             return
         if p is None:
             return                      # a late reply, already counted as missed
@@ -660,4 +659,4 @@ class LineTransport:
             self._pending.clear()
         for fut in items:
             if fut is not None and not fut.done():
-                fut.set_exception(DeviceError(f"{self.role}: {why}"))
+                fut.set_exception(DeviceIOError(f"{self.role}: {why}"))

@@ -1,8 +1,8 @@
 """A vibration motor on a serial port, commanded by on-duration (paper 002; ``PROTOCOLS.md``
 section 4.4).
 
-A :class:`~devices.base.VibrotactileActuator`: ``vibrate(on_s)`` (capped by
-:class:`~devices.safety.VibrationLimits` in the base class) sends ``VIB ON_MS``; the firmware
+A :class:`~handlab.devices.base.VibrotactileActuator`: ``vibrate(on_s)`` (capped by
+:class:`~handlab.devices.safety.VibrationLimits` in the base class) sends ``VIB ON_MS``; the firmware
 switches the motor off by itself after ``ON_MS``. ``safe_state`` sends ``VIB 0`` first.
 """
 
@@ -32,7 +32,7 @@ class SerialVibrationMotor(SerialDevice, VibrotactileActuator):
         Not used for timing (the motor has no stream); accepted for a uniform signature.
     baudrate : int
     **link
-        Options of :class:`~devices.serial.transport.LineTransport`.
+        Options of :class:`~handlab.devices.serial.transport.LineTransport`.
     """
 
     driver = "vibro-motor"

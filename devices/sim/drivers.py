@@ -1,5 +1,5 @@
 """Simulated drivers: the device roles implemented on a simulated world
-(:class:`~devices.sim.world.SimWorld` for hands and force, :class:`~devices.sim.armband.ArmbandWorld`
+(:class:`~handlab.devices.sim.world.SimWorld` for hands and force, :class:`~handlab.devices.sim.armband.ArmbandWorld`
 for the armband and cursor).
 
 They implement exactly the interfaces real drivers do; the rig swaps in a new world for each

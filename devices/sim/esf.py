@@ -58,6 +58,8 @@ import numpy as np
 
 from handlab.models.esf import GRADES, GRASP_SPLITS, StimulationGrade
 
+from ..errors import DeviceValueError
+
 __all__ = ["EsfObject", "EsfProfile", "EsfWorld", "esf_cohort", "holds", "normal_force",
            "holding_closure", "band_centres", "grade_of_frequency", "CONTACTS", "G_M_S2",
            "AMPUTEE_PREFIX"]
@@ -219,8 +221,8 @@ class EsfWorld:
         self.profile = profile
         self.grades = tuple(grades) if grades is not None else GRADES
         if len(self.grades) != 6:
-            raise ValueError(f"grades: the ESF subject learns a table of 6 grades; got "
-                             f"{len(self.grades)}")
+            raise DeviceValueError(f"grades: the ESF subject learns a table of 6 grades; got "
+                                   f"{len(self.grades)}")
         self._frequencies_hz = tuple(g.frequency_hz for g in self.grades)
         self._band_centre = band_centres(self.grades)
         self.rng = np.random.default_rng(seed)
@@ -229,8 +231,8 @@ class EsfWorld:
         self._n = 0
         per = emg_rate_hz / step_rate_hz
         if abs(per - round(per)) > 1e-9 or per < 1:
-            raise ValueError(f"emg_rate_hz ({emg_rate_hz}) must be a multiple of the step rate "
-                             f"({step_rate_hz})")
+            raise DeviceValueError(f"emg_rate_hz ({emg_rate_hz}) must be a multiple of the step "
+                                   f"rate ({step_rate_hz})")
         self._emg_per_step = int(round(per))
         self._emg_dt = 1.0 / emg_rate_hz
         self._emg_w = np.full(emg_channels, 0.1)

@@ -39,6 +39,8 @@ from dataclasses import asdict, dataclass
 import numpy as np
 from scipy import signal
 
+from ..errors import DeviceValueError
+
 __all__ = ["MUSCLES", "PatternProfile", "pattern_cohort", "PatternWorld", "muscle_activation"]
 
 #: Muscle groups under the six electrodes, in channel order (paper Table 2).
@@ -57,7 +59,7 @@ def muscle_activation(state: tuple[int, int, int]) -> np.ndarray:
         elif s == 1:
             a[2 * dof + 1] = 1.0
         elif s != 0:
-            raise ValueError(f"state {tuple(state)}: each value must be -1, 0 or 1")
+            raise DeviceValueError(f"state {tuple(state)}: each value must be -1, 0 or 1")
     return a
 
 

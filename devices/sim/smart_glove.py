@@ -38,9 +38,9 @@ The sensors
 
 The devices
     :class:`SmartGloveWorld` prints every sample as a real line of the line protocol
-    (:func:`devices.smart_glove.format_line`) into a byte buffer, as the Arduino does into its
+    (:func:`handlab.devices.smart_glove.format_line`) into a byte buffer, as the Arduino does into its
     serial port; :class:`SimSmartGlove` reads those bytes and parses them with the same
-    :class:`~devices.smart_glove.SampleAssembler` a serial driver uses, so every dry run goes
+    :class:`~handlab.devices.smart_glove.SampleAssembler` a serial driver uses, so every dry run goes
     through the parser. The simulated board's ``millis()`` runs on the session clock.
     :class:`SimGripper` logs every command with its session time.
 """

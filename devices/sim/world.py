@@ -1,7 +1,7 @@
 """The simulated world: a subject, their muscles and electrodes, a hand, the object and the
 feedback devices, advanced together by the simulated clock.
 
-Simulated drivers (:mod:`devices.sim.drivers`) read from and write to one world. The world
+Simulated drivers (:mod:`handlab.devices.sim.drivers`) read from and write to one world. The world
 steps at a fixed rate (the protocol's control rate); within a step, EMG is synthesised at its
 own rate, the muscle activations held over each step. The loop calls :meth:`advance`
 before each tick, so what devices read at time ``t`` was produced by commands sent before
@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..errors import DeviceValueError
 from .emg import EmgSynth
 from .hand import GraspObject, HandParams, SimHandModel
 from .subject import SimSubject, SubjectProfile
@@ -56,8 +57,8 @@ class SimWorld:
         self.force_noise_n = force_noise_n
         self._emg_per_step = emg_rate_hz / step_rate_hz
         if abs(self._emg_per_step - round(self._emg_per_step)) > 1e-9:
-            raise ValueError(f"emg_rate_hz ({emg_rate_hz}) must be a multiple of the step rate "
-                             f"({step_rate_hz})")
+            raise DeviceValueError(f"emg_rate_hz ({emg_rate_hz}) must be a multiple of the step "
+                                   f"rate ({step_rate_hz})")
         self._emg_per_step = int(round(self._emg_per_step))
         self._emg_buf: list[np.ndarray] = []
         self._emg_drained = 0   # EMG samples handed out so far

@@ -1,43 +1,54 @@
 """Trial kinds: the few reusable pieces of code that execute a protocol's trials.
 
-Each kind's module is imported when a trial of that kind first runs, so that running one study
-does not load the models of the others.
+Every module of this package defines one or more kinds (spec, checks, metrics and the code
+that runs them, see :mod:`.base`) and registers them with :func:`register_kind`. Importing the
+package imports every module in it, so adding a trial kind means adding one module here. The
+modules import their numerical dependencies (scipy, scikit-learn, the decoders) only when a
+trial runs, so loading a protocol stays cheap.
 """
 
 from __future__ import annotations
 
 import importlib
+import pkgutil
 
-from .base import TrialKind, TrialOutcome
+from ..errors import ProtocolError, did_you_mean
+from .base import Metric, TrialKind, TrialOutcome, register_kind, registered_kinds
 
-__all__ = ["TrialKind", "TrialOutcome", "KINDS", "kind_for"]
+__all__ = ["TrialKind", "TrialOutcome", "Metric", "register_kind", "trial_kinds", "kind_for",
+           "metrics_for"]
 
-#: trial kind -> "module:Class" (relative to this package)
-KINDS: dict[str, str] = {
-    "instruct": "basic:InstructKind",
-    "rest": "basic:RestKind",
-    "synergy-calibration": "force:SynergyCalibrationKind",
-    "track-force-levels": "force:TrackForceLevelsKind",
-    "screen-guided-calibration": "cursor:ScreenGuidedCalibrationKind",
-    "reach-target": "cursor:ReachTargetKind",
-    "hold-posture": "cursor:HoldPostureKind",
-    "estimator-calibration": "glove:EstimatorCalibrationKind",
-    "grasp-estimate": "glove:GraspEstimateKind",
-    "reference-force": "glove:ReferenceForceKind",
-    "aan-grasp": "glove:AssistGraspKind",
-    "motion-pattern-calibration": "patterns:MotionPatternCalibrationKind",
-    "motion-pattern-svm": "patterns:MotionPatternSvmKind",
-    "gesture-calibration": "gesture:GestureCalibrationKind",
-    "gesture": "gesture:GestureKind",
-    "esf-grasp": "esf:EsfGraspKind",
-}
+_SKIP = {"base"}
+for _info in sorted(pkgutil.iter_modules(__path__), key=lambda m: m.name):
+    if _info.name not in _SKIP and not _info.name.startswith("_"):
+        importlib.import_module(f"{__name__}.{_info.name}")
+
+
+def trial_kinds() -> dict[str, type[TrialKind]]:
+    """Every trial kind by name."""
+    return registered_kinds()
 
 
 def kind_for(name: str) -> type[TrialKind]:
-    """The class that runs trials of kind ``name``."""
+    """The class that runs trials of kind ``name``.
+
+    Raises
+    ------
+    ProtocolError
+        ``name`` is not a registered kind.
+    """
+    kinds = registered_kinds()
     try:
-        target = KINDS[name]
+        return kinds[name]
     except KeyError:
-        raise ValueError(f"unknown trial kind {name!r}; expected one of {', '.join(KINDS)}") from None
-    module, cls = target.split(":")
-    return getattr(importlib.import_module(f"{__name__}.{module}"), cls)
+        raise ProtocolError(f"kind: unknown trial kind {name!r}; expected one of "
+                            f"{', '.join(kinds)}.{did_you_mean(name, kinds)}") from None
+
+
+def metrics_for(kinds: list[str] | tuple[str, ...] | set[str]) -> dict[str, dict[str, Metric]]:
+    """The metrics the trials of ``kinds`` produce: metric name -> {kind: Metric}."""
+    out: dict[str, dict[str, Metric]] = {}
+    for k in kinds:
+        for name, metric in kind_for(k).metrics.items():
+            out.setdefault(name, {})[k] = metric
+    return out

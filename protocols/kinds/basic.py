@@ -2,21 +2,41 @@
 
 from __future__ import annotations
 
-from ..schema import InstructTrial, RestTrial
-from .base import TrialKind, TrialOutcome
+from typing import Literal
 
-__all__ = ["InstructKind", "RestKind"]
+from ..schema.base import Frozen, PositiveFloat
+from .base import TrialKind, TrialOutcome, register_kind
+
+__all__ = ["InstructTrial", "RestTrial", "InstructKind", "RestKind"]
+
+
+class InstructTrial(Frozen):
+    """Show an instruction and wait for the experimenter to confirm."""
+
+    kind: Literal["instruct"]
+    text: str
+    duration_s: PositiveFloat = 5.0
+
+
+class RestTrial(Frozen):
+    """The subject rests; the experimenter may end the rest early."""
+
+    kind: Literal["rest"]
+    duration_s: PositiveFloat
+    text: str = "Rest."
 
 
 def _displays(ctx):
     return [d for r, d in ctx.rig.devices.items() if ctx.protocol.roles[r].kind == "display"]
 
 
+@register_kind
 class InstructKind(TrialKind):
     """Show an instruction, give the subject time to read it, and wait for the experimenter."""
 
     name = "instruct"
     spec_model = InstructTrial
+    measurement = False
 
     def run(self) -> TrialOutcome:
         ctx, t = self.ctx, self.ctx.clock.now()
@@ -28,11 +48,13 @@ class InstructKind(TrialKind):
         return TrialOutcome(summary={"text": self.spec.text, "answer": answer, "shown_at_s": t})
 
 
+@register_kind
 class RestKind(TrialKind):
     """Rest for ``duration_s``; the actuators stay in their safe state."""
 
     name = "rest"
     spec_model = RestTrial
+    measurement = False
 
     def run(self) -> TrialOutcome:
         ctx = self.ctx

@@ -4,25 +4,98 @@ and hold-posture, on a cursor driven by a 2-D myoelectric decoder."""
 from __future__ import annotations
 
 import math
-from typing import Any
+from collections.abc import Iterator
+from typing import Annotated, Any, Literal
 
 import numpy as np
+from pydantic import Field
 
 from handlab.models.posture import PostureCompensator, forearm_angle_one
-from handlab.models.regression import NMFLRDecoder, SupervisedNMFDecoder
 
 from ..context import TrialContext, TrialFailed
+from ..errors import did_you_mean
 from ..loop import tick_loop
-from ..schema import HoldPostureTrial, ReachTargetTrial, ScreenGuidedCalibrationTrial
-from .base import TrialKind, TrialOutcome
+from ..schema.base import Frozen, NonNegativeFloat, PositiveFloat, PositiveInt
+from .base import Metric, TrialKind, TrialOutcome, check_named, register_kind
 
-__all__ = ["ScreenGuidedCalibrationKind", "ReachTargetKind", "HoldPostureKind",
+__all__ = ["ScreenGuidedCalibrationTrial", "ReachTargetTrial", "HoldPostureTrial",
+           "ScreenGuidedCalibrationKind", "ReachTargetKind", "HoldPostureKind",
            "CALIBRATION_DATA", "COMPENSATOR_MODEL", "decoder_model_name"]
+
+
+class ScreenGuidedCalibrationTrial(Frozen):
+    """Prompt activation ramps of each movement on the screen, record EMG (and IMU) with the
+    prompted levels, then fit the protocol's decoders (paper 004, IV-B)."""
+
+    kind: Literal["screen-guided-calibration"]
+    instruction: str = "Follow the bar: contract as strongly as it shows, then relax."
+    repetitions: PositiveInt = 3
+    ramp_s: PositiveFloat = 1.0
+    hold_s: PositiveFloat = 2.0
+    rest_s: PositiveFloat = 2.0
+    forearm_angle_rad: float = Field(1.5707963267948966, ge=0, le=3.1415926535897931)
+    fit: bool = True
+
+
+class ReachTargetTrial(Frozen):
+    """Move the cursor onto targets; a target is acquired after ``dwell_s`` of continuous
+    overlap and fails after ``timeout_s`` (paper 004, V-A)."""
+
+    kind: Literal["reach-target"]
+    decoder: str | None = None
+    distance: Annotated[float, Field(gt=0, le=1)] | None = None
+    n_targets: PositiveInt = 16
+    angles_rad: list[float] | None = None
+    target_order: Literal["random", "fixed"] = "random"
+    target_radius: Annotated[float, Field(gt=0, lt=1)] = 0.15
+    dwell_s: PositiveFloat = 0.5
+    timeout_s: PositiveFloat = 10.0
+    rest_s: NonNegativeFloat = 4.0
+    compensation: Literal["on", "off"] | None = None
+    forearm_angle_rad: float | None = Field(None, ge=0, le=3.1415926535897931)
+
+
+class HoldPostureTrial(Frozen):
+    """Keep the cursor at the origin with the hand relaxed, without visual feedback."""
+
+    kind: Literal["hold-posture"]
+    decoder: str | None = None
+    duration_s: PositiveFloat = 5.0
+    compensation: Literal["on", "off"] | None = None
+    forearm_angle_rad: float | None = Field(None, ge=0, le=3.1415926535897931)
+    settle_s: NonNegativeFloat = 2.0
+
 
 CALIBRATION_DATA = "calibration-data"
 COMPENSATOR_MODEL = "posture-compensator"
 MOVEMENTS = ("dof1+", "dof2+", "dof1-", "dof2-")
-_DECODERS = {"supervised-nmf": SupervisedNMFDecoder, "nmf-lr": NMFLRDecoder}
+
+
+def _decoder_class(kind: str) -> type:
+    """The decoder estimator of a ``[decoders.*]`` entry's kind."""
+    from handlab.models.regression import NMFLRDecoder, SupervisedNMFDecoder
+
+    return {"supervised-nmf": SupervisedNMFDecoder, "nmf-lr": NMFLRDecoder}[kind]
+
+
+def _cursor_problems(spec: Any, protocol: Any, block: Any, key: str) -> Iterator[str]:
+    """A reach-target or hold-posture trial: its decoder (key or block factor) is declared
+    under [decoders]; compensation 'on' (key or block factor) needs [compensation]."""
+    yield from check_named(key, spec.kind, "decoder", spec.decoder, block.factors,
+                           protocol.decoders)
+    i = key.rsplit('.trials', 1)[0] + '.factors'   # the block's key path
+    for j, dec in enumerate(block.factors.get("decoder", [])):
+        if str(dec) not in protocol.decoders:
+            yield (f"{i}.decoder[{j}]: unknown decoder {dec!r}; decoders declared under "
+                   f"[decoders]: {', '.join(protocol.decoders) or 'none'}."
+                   f"{did_you_mean(str(dec), protocol.decoders)}")
+    for j, comp in enumerate(block.factors.get("compensation", [])):
+        if comp not in ("on", "off"):
+            yield f"{i}.compensation[{j}]: {comp!r} is not 'on' or 'off'"
+        elif comp == "on" and protocol.compensation is None:
+            yield f"{i}.compensation[{j}]: compensation 'on' needs a [compensation] section"
+    if spec.compensation == "on" and protocol.compensation is None:
+        yield f"{key}.compensation: 'on' needs a [compensation] section"
 
 
 def decoder_model_name(name: str) -> str:
@@ -46,6 +119,7 @@ def _set_posture(ctx: TrialContext, angle: float | None) -> None:
                         action="set-posture", gamma_rad=angle)
 
 
+@register_kind
 class ScreenGuidedCalibrationKind(TrialKind):
     """Prompt ramps of each of the four movements, record the EMG with the prompted levels.
 
@@ -58,6 +132,17 @@ class ScreenGuidedCalibrationKind(TrialKind):
 
     name = "screen-guided-calibration"
     spec_model = ScreenGuidedCalibrationTrial
+    measurement = False
+
+    @classmethod
+    def preload(cls) -> None:
+        import handlab.models.regression  # noqa: F401
+
+    @classmethod
+    def check(cls, spec, protocol, block, key) -> Iterator[str]:
+        if not protocol.decoders:
+            yield (f"{key}: a screen-guided-calibration trial needs decoders under [decoders] "
+                   "to fit")
 
     def run(self) -> TrialOutcome:
         ctx, s = self.ctx, self.spec
@@ -154,7 +239,7 @@ class ScreenGuidedCalibrationKind(TrialKind):
             A.append(d["activations"])
         U, A = np.concatenate(U), np.concatenate(A)
         for name, spec in ctx.protocol.decoders.items():
-            dec = _DECODERS[spec.kind](n_movements=spec.n_movements).fit(U, A)
+            dec = _decoder_class(spec.kind)(n_movements=spec.n_movements).fit(U, A)
             ctx.save_model(decoder_model_name(name), spec.kind, {"n_samples": int(len(U))}, dec)
             fit_y = dec.predict(U)
             target_y = A @ np.array([[1, 0], [0, 1], [-1, 0], [0, -1]], dtype=float)
@@ -218,17 +303,35 @@ class _CursorPipeline:
         return x, y
 
 
+@register_kind
 class ReachTargetKind(TrialKind):
     """Targets one after the other: acquired after ``dwell_s`` of continuous overlap, failed
     after ``timeout_s``, then ``rest_s`` of rest with the target hidden.
 
     The overlap is checked at every control tick: a target is acquired at the first tick
     inside it that comes ``dwell_s`` after the tick that entered it with no tick outside in
-    between (the convention of :func:`analysis.target_acquisition.attempt_metrics`).
+    between (the convention of :func:`handlab.analysis.target_acquisition.attempt_metrics`).
     """
 
     name = "reach-target"
     spec_model = ReachTargetTrial
+    metrics = {
+        "acquisition-rate": Metric(("acquired",), "target acquired within the timeout (0/1)"),
+        "completion-time": Metric(("completion_time_s",),
+                                  "target onset to the start of the successful dwell (s)"),
+        "path-efficiency": Metric(("path_efficiency",),
+                                  "straight-line distance over the cursor's path length"),
+        "overshoot": Metric(("overshoots",), "exits from the target before acquisition"),
+        "throughput": Metric(("throughput_bps",),
+                             "log2(D/W + 1) over the completion time (bit/s)"),
+    }
+
+    @classmethod
+    def check(cls, spec, protocol, block, key) -> Iterator[str]:
+        yield from _cursor_problems(spec, protocol, block, key)
+        if spec.distance is None and "distance" not in block.factors:
+            yield (f"{key}.distance: a reach-target trial needs a distance, as its 'distance' "
+                   "key or as a block factor")
 
     def run(self) -> TrialOutcome:
         ctx, s = self.ctx, self.spec
@@ -282,12 +385,22 @@ class ReachTargetKind(TrialKind):
                                      "targets": len(results)}, results=results)
 
 
+@register_kind
 class HoldPostureKind(TrialKind):
     """Hand relaxed, cursor hidden, forearm at the given angle: the cursor should stay at the
     origin; ``settle_s`` after the posture is taken, ``duration_s`` are measured."""
 
     name = "hold-posture"
     spec_model = HoldPostureTrial
+    metrics = {
+        "hold-distance": Metric(("mean_distance", "max_distance"),
+                                "mean and largest cursor distance from the origin over the hold "
+                                "(0 best, 1 the edge of the range)"),
+    }
+
+    @classmethod
+    def check(cls, spec, protocol, block, key) -> Iterator[str]:
+        yield from _cursor_problems(spec, protocol, block, key)
 
     def run(self) -> TrialOutcome:
         ctx, s = self.ctx, self.spec

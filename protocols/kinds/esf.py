@@ -35,15 +35,54 @@ without closing force at the end of every trial.
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator
+from typing import Literal
+
+from pydantic import model_validator
 
 from handlab.models.esf import grade_for_force, grade_table, split_force
 
 from ..context import TrialContext
+from ..errors import did_you_mean
 from ..loop import tick_loop
-from ..schema import EsfGraspTrial, EsfSpec
-from .base import TrialKind, TrialOutcome
+from ..schema.base import Frozen, PositiveFloat
+from ..schema.sections import ESF_CONDITIONS, EsfSpec
+from .base import Metric, TrialKind, TrialOutcome, check_named, register_kind
 
-__all__ = ["EsfGraspKind", "HAND_CHANNELS", "protocol_grades", "esf_grade_table"]
+__all__ = ["EsfGraspTrial", "EsfGraspKind", "HAND_CHANNELS", "protocol_grades",
+           "esf_grade_table"]
+
+
+class EsfGraspTrial(Frozen):
+    """One grasp of one object under one condition (paper 001, section 4.2): preshape by the
+    object's grasp type, close by flexor contraction, lift, hold, release. Success: lifted with
+    no slip. ``slot_s`` paces the study: the grasp and the rest after it fill the slot
+    (paper: 10 grasps an hour, a 360 s slot)."""
+
+    kind: Literal["esf-grasp"]
+    object: str | None = None
+    condition: Literal["NESF", "WESF", "WVM"] | None = None
+    slot_s: PositiveFloat = 360.0
+    preshape_s: PositiveFloat = 1.0
+    close_timeout_s: PositiveFloat = 8.0
+    close_rate_per_s: PositiveFloat = 0.25
+    max_closure: PositiveFloat = 1.2
+    stop_after_s: PositiveFloat = 0.3
+    lift_hold_s: PositiveFloat = 2.0
+    release_s: PositiveFloat = 1.0
+    slip_position_rad: PositiveFloat = 0.15
+
+    @model_validator(mode="after")
+    def _slot(self) -> "EsfGraspTrial":
+        need = self.preshape_s + self.close_timeout_s + self.lift_hold_s + self.release_s + 1.0
+        if self.slot_s < need:
+            raise ValueError(f"slot_s ({self.slot_s:g}) is shorter than the longest grasp "
+                             f"({need:g} s: preshape_s + close_timeout_s + lift_hold_s + "
+                             "release_s + 1 s to take the object)")
+        return self
+
+
+_ESF_OBJECT_KEYS = ("grasp_type", "target_grade", "weight_g", "friction")
 
 #: Channels of the ``hand`` stream, in order: motor positions (rad), base-joint torques (N m
 #: as printed), the closure force F_C, the grade each torque codes (0: below contact), the
@@ -56,7 +95,7 @@ HAND_CHANNELS = ["q_thumb_rad", "q_index_rad", "q_others_rad", "tau_thumb_nm", "
 
 def esf_grade_table(esf: "EsfSpec | None") -> "tuple | None":
     """The ``[[esf.grades]]`` table of a protocol's ``[esf]`` section as
-    :class:`models.esf.StimulationGrade` rows (the open top band ends at infinity); None
+    :class:`handlab.models.esf.StimulationGrade` rows (the open top band ends at infinity); None
     without an ``[esf]`` section. The trial, every device that codes grades (stimulator,
     vibration motors) and the simulated subject's learned mapping all use this one table."""
     if esf is None:
@@ -67,7 +106,7 @@ def esf_grade_table(esf: "EsfSpec | None") -> "tuple | None":
 
 
 def protocol_grades(ctx: TrialContext) -> tuple:
-    """The protocol's grade table as :class:`models.esf.StimulationGrade` rows."""
+    """The protocol's grade table as :class:`handlab.models.esf.StimulationGrade` rows."""
     return esf_grade_table(ctx.protocol.esf)
 
 
@@ -130,11 +169,48 @@ class _Grasp:
         self.grades = [0, 0, 0]
 
 
+@register_kind
 class EsfGraspKind(TrialKind):
     """One grasp of one object under NESF, WESF or WVM; one result row (see the module)."""
 
     name = "esf-grasp"
     spec_model = EsfGraspTrial
+    metrics = {
+        "success-ratio": Metric(("success", "outcome", "slip_after_s"),
+                                "grasp lifted with no slip (0/1), the outcome, and the time "
+                                "from the lift cue to a slip (s)"),
+        "grasp-force": Metric(("closure", "hold_torque_nm", "peak_torque_nm", "coded_grade",
+                               "closed_by_subject"),
+                              "closure force reached, base-joint torques at the lift and at "
+                              "the peak (N m), the grade they code, and whether the subject "
+                              "ended the closing"),
+    }
+
+    @classmethod
+    def check(cls, spec, protocol, block, key) -> Iterator[str]:
+        if protocol.esf is None:
+            yield f"{key}: an esf-grasp trial needs an [esf] section"
+            return
+        yield from check_named(key, spec.kind, "object", spec.object, block.factors,
+                               protocol.objects)
+        if spec.condition is None and "condition" not in block.factors:
+            yield (f"{key}.condition: an esf-grasp trial needs a condition "
+                   f"({', '.join(ESF_CONDITIONS)}), either as its 'condition' key or as a "
+                   "block factor 'condition'")
+        factors = key.rsplit(".trials", 1)[0] + ".factors"
+        for k, level in enumerate(block.factors.get("condition", [])):
+            if level not in ESF_CONDITIONS:
+                yield (f"{factors}.condition[{k}]: unknown condition {level!r}; expected one "
+                       f"of {', '.join(ESF_CONDITIONS)}."
+                       f"{did_you_mean(str(level), ESF_CONDITIONS)}")
+        names = ([spec.object] if spec.object is not None
+                 else [str(o) for o in block.factors.get("object", [])])
+        for name in names:
+            obj = protocol.objects.get(name)
+            for attr in _ESF_OBJECT_KEYS:
+                if obj is not None and getattr(obj, attr) is None:
+                    yield (f"objects.{name}.{attr}: required for the esf-grasp trial at {key} "
+                           f"(an esf-grasp object needs {', '.join(_ESF_OBJECT_KEYS)})")
 
     def run(self) -> TrialOutcome:
         ctx, s = self.ctx, self.spec

@@ -5,32 +5,68 @@ from __future__ import annotations
 
 import math
 import warnings
-from typing import Any
+from collections.abc import Iterator
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
+from pydantic import Field
 
 from handlab.models.control import SynergyVelocityController
 from handlab.models.feedback import DutyCycleModulator, VibrotactileLaw
-from handlab.models.synergy import SynergyDecoder
 
 from ..context import TrialContext, TrialFailed
 from ..loop import tick_loop
-from ..schema import SynergyCalibrationTrial, TrackForceLevelsTrial
-from .base import TrialKind, TrialOutcome
+from ..schema.base import Finger, Frozen, PositiveFloat, PositiveInt
+from .base import Metric, TrialKind, TrialOutcome, check_named, register_kind
 
-__all__ = ["SynergyCalibrationKind", "TrackForceLevelsKind", "DECODER_MODEL"]
+if TYPE_CHECKING:
+    from handlab.models.synergy import SynergyDecoder
+
+__all__ = ["SynergyCalibrationTrial", "TrackForceLevelsTrial", "SynergyCalibrationKind",
+           "TrackForceLevelsKind", "DECODER_MODEL"]
+
+
+class SynergyCalibrationTrial(Frozen):
+    """Record open/close cycles and fit the synergy decoder (paper 002, II-D.1)."""
+
+    kind: Literal["synergy-calibration"]
+    instruction: str = "Open and close your hand fully, twice."
+    cycles: PositiveInt = 2
+    rest_s: PositiveFloat = 2.0
+    open_s: PositiveFloat = 2.0
+    close_s: PositiveFloat = 2.0
+
+
+class TrackForceLevelsTrial(Frozen):
+    """Grasp the object and regulate a fingertip force through a sequence of levels."""
+
+    kind: Literal["track-force-levels"]
+    levels_n: list[PositiveFloat] = Field(min_length=1)
+    level_duration_s: PositiveFloat
+    tolerance_n: PositiveFloat
+    finger: Finger = "thumb"
+    object: str | None = None
+    grasp_timeout_s: PositiveFloat = 30.0
+    release_timeout_s: PositiveFloat = 10.0
+
 
 DECODER_MODEL = "decoder"
 _AXES = ("x", "y", "z")
 _NAN = float("nan")
 
 
+@register_kind
 class SynergyCalibrationKind(TrialKind):
     """Cue ``cycles`` x (rest, open fully, rest, close fully), record the EMG, fit the NMF
     synergy decoder on its envelope and save it with the session."""
 
     name = "synergy-calibration"
     spec_model = SynergyCalibrationTrial
+    measurement = False
+
+    @classmethod
+    def preload(cls) -> None:
+        import handlab.models.synergy  # noqa: F401
 
     def run(self) -> TrialOutcome:
         ctx, s = self.ctx, self.spec
@@ -76,6 +112,8 @@ class SynergyCalibrationKind(TrialKind):
         envelope = ctx.signal_chain(role).offline(raw)
         skip = int(0.5 * emg_spec.rate_hz)            # filter and window start-up
         fit_on = np.maximum(envelope[skip::10], 0.0)   # 100 Hz is plenty for NMF
+        from handlab.models.synergy import SynergyDecoder
+
         decoder = SynergyDecoder(
             n_synergies=dec_spec.n_synergies, sigma_range=tuple(dec_spec.sigma_range),
             flexor_channel=dec_spec.flexor_channel, extensor_channel=dec_spec.extensor_channel,
@@ -101,6 +139,7 @@ class SynergyCalibrationKind(TrialKind):
         return TrialOutcome(summary=summary)
 
 
+@register_kind
 class TrackForceLevelsKind(TrialKind):
     """Grasp an object and regulate a fingertip force through the protocol's levels.
 
@@ -112,6 +151,26 @@ class TrackForceLevelsKind(TrialKind):
 
     name = "track-force-levels"
     spec_model = TrackForceLevelsTrial
+    metrics = {
+        "settling-time": Metric(("settled", "settling_time_s"),
+                                "time from a level change until the force stays in the band (s)"),
+        "sse": Metric(("sse_n2",), "sum of squared force errors over the transient (N^2)"),
+        "level-force": Metric(("mean_force_n", "sd_force_n"),
+                              "mean and SD of the regulated force over the settled part (N)"),
+    }
+
+    @classmethod
+    def check(cls, spec, protocol, block, key) -> Iterator[str]:
+        yield from check_named(key, spec.kind, "object", spec.object, block.factors,
+                               protocol.objects)
+        for part in ("decoder", "controller", "feedback"):
+            if getattr(protocol, part) is None:
+                yield f"{key}: a track-force-levels trial needs a [{part}] section"
+                return
+        hand = protocol.roles[protocol.controller.output]
+        if spec.finger not in hand.force_sensors:
+            yield (f"{key}.finger: '{spec.finger}' has no force sensor on role "
+                   f"'{protocol.controller.output}'; force_sensors = {hand.force_sensors}")
 
     def run(self) -> TrialOutcome:
         ctx, s = self.ctx, self.spec

@@ -15,9 +15,9 @@ Training (``gesture-calibration``)
 
 Gesture trial (``gesture``)
     One prompted gesture: the cue, ``settle_s`` to form it, then the ``hold_s`` window whose
-    every sample the ELM classifies; the majority vote (:func:`models.gesture.majority_vote`)
+    every sample the ELM classifies; the majority vote (:func:`handlab.models.gesture.majority_vote`)
     is the trial's prediction, which sends the gripper its command
-    (:func:`models.gesture.gripper_command`); then "relax" and ``rest_s``. Streams ``glove``
+    (:func:`handlab.models.gesture.gripper_command`); then "relax" and ``rest_s``. Streams ``glove``
     (ADC codes) and ``prediction`` (per-sample label and scores of the hold window); events
     ``cue`` and ``gripper`` (every command asked for: sent or rate-limited).
 """
@@ -25,19 +25,54 @@ Gesture trial (``gesture``)
 from __future__ import annotations
 
 import math
-from typing import Any
+from collections.abc import Iterator
+from typing import Annotated, Any, Literal
 
 import numpy as np
+from pydantic import Field
 
-from handlab.models.elm import ELMClassifier
 from handlab.models.gesture import gripper_command, majority_vote
 
 from ..context import TrialContext, TrialFailed
+from ..errors import did_you_mean
 from ..loop import tick_loop
-from ..schema import GestureCalibrationTrial, GestureTrial
-from .base import TrialKind, TrialOutcome
+from ..schema.base import Frozen, NonNegativeFloat, PositiveFloat, PositiveInt
+from ..schema.sections import GestureName
+from .base import Metric, TrialKind, TrialOutcome, check_named, register_kind
 
-__all__ = ["GestureCalibrationKind", "GestureKind", "MODEL_NAME", "make_gesture_model"]
+__all__ = ["GestureCalibrationTrial", "GestureTrial", "GestureCalibrationKind", "GestureKind",
+           "MODEL_NAME", "make_gesture_model"]
+
+
+class GestureCalibrationTrial(Frozen):
+    """Training recording (paper 003, III): each gesture prompted ``repetitions`` times, the
+    samples of each hold recorded with the gesture's label, ``ceil(test_fraction *
+    repetitions)`` whole repetitions held out, the ELM fitted on the rest and saved with the
+    session; train and test accuracy are reported."""
+
+    kind: Literal["gesture-calibration"]
+    instruction: str = "Make each gesture shown on the screen and hold it until it changes."
+    repetitions: PositiveInt = 5
+    settle_s: NonNegativeFloat = 1.5
+    record_s: PositiveFloat = 3.0
+    rest_s: NonNegativeFloat = 2.0
+    test_fraction: Annotated[float, Field(ge=0, lt=1)] = 0.3
+
+
+class GestureTrial(Frozen):
+    """One prompted gesture: after ``settle_s`` the ELM classifies every sample of the
+    ``hold_s`` window; the gesture with most votes is the trial's prediction (ties: the larger
+    summed ELM score) and drives the gripper. ``handover``: the gripper holds an object for the
+    subject to take, and recognising the protocol's ``handover_release_on`` gesture releases
+    it."""
+
+    kind: Literal["gesture"]
+    gesture: GestureName | None = None
+    settle_s: NonNegativeFloat = 1.5
+    hold_s: PositiveFloat = 2.0
+    rest_s: NonNegativeFloat = 1.0
+    handover: bool = False
+
 
 MODEL_NAME = "gesture:elm"
 _CHANNELS = ["index", "middle", "fsr"]
@@ -45,6 +80,8 @@ _CHANNELS = ["index", "middle", "fsr"]
 
 def make_gesture_model(n_hidden: int, alpha: float, scaling: str, random_state: int) -> Any:
     """The ELM of the protocol, behind a standard scaler when ``scaling == "standard"``."""
+    from handlab.models.elm import ELMClassifier
+
     elm = ELMClassifier(n_hidden=n_hidden, alpha=alpha, random_state=random_state)
     if scaling == "none":
         return elm
@@ -103,11 +140,26 @@ def _scores(model: Any, X: np.ndarray, n_classes: int) -> np.ndarray:
     return s
 
 
+def _needs_section(spec: Any, protocol: Any, key: str) -> Iterator[str]:
+    if protocol.gesture is None:
+        yield f"{key}: a {spec.kind} trial needs a [gesture] section"
+
+
+@register_kind
 class GestureCalibrationKind(TrialKind):
     """Record each gesture ``repetitions`` times, fit the ELM, save it with the session."""
 
     name = "gesture-calibration"
     spec_model = GestureCalibrationTrial
+    measurement = False
+
+    @classmethod
+    def preload(cls) -> None:
+        import handlab.models.elm  # noqa: F401
+
+    @classmethod
+    def check(cls, spec, protocol, block, key) -> Iterator[str]:
+        yield from _needs_section(spec, protocol, key)
 
     def run(self) -> TrialOutcome:
         ctx, s = self.ctx, self.spec
@@ -174,11 +226,41 @@ class GestureCalibrationKind(TrialKind):
         return TrialOutcome(summary=summary)
 
 
+@register_kind
 class GestureKind(TrialKind):
     """One prompted gesture, classified over the hold window; the result drives the gripper."""
 
     name = "gesture"
     spec_model = GestureTrial
+    metrics = {
+        "accuracy": Metric(("predicted", "predicted_label", "correct", "sample_accuracy",
+                            "n_samples"),
+                           "the ELM's majority vote over the hold window, whether it is the "
+                           "prompted gesture (0/1), and the share of the window's samples "
+                           "classified correctly"),
+        "confusion-matrix": Metric(("predicted", "predicted_label"),
+                                   "prompted against recognised gesture"),
+        "gripper-commands": Metric(("gripper_command", "gripper_sent"),
+                                   "the gripper command the recognised gesture sent (0/1: "
+                                   "sent, or held back by the rate limit or 'none')"),
+    }
+
+    @classmethod
+    def check(cls, spec, protocol, block, key) -> Iterator[str]:
+        g = protocol.gesture
+        if g is None:
+            yield from _needs_section(spec, protocol, key)
+            return
+        yield from check_named(key, spec.kind, "gesture", spec.gesture, block.factors,
+                               dict.fromkeys(g.gestures))
+        factors = key.rsplit(".trials", 1)[0] + ".factors"
+        for k, level in enumerate(block.factors.get("gesture", [])):
+            if str(level) not in g.gestures:
+                yield (f"{factors}.gesture[{k}]: unknown gesture {level!r}; gestures declared "
+                       f"under [gesture]: {', '.join(g.gestures)}."
+                       f"{did_you_mean(str(level), g.gestures)}")
+        if spec.handover and g.output is None:
+            yield f"{key}.handover: a hand-over needs a gripper (gesture.output)"
 
     def run(self) -> TrialOutcome:
         ctx, s = self.ctx, self.spec

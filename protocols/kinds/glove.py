@@ -3,20 +3,78 @@ online estimation (verification and comparison), reference force and AAN grasps.
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from typing import Annotated, Any, Literal
+
 import numpy as np
+from pydantic import Field
 
 from handlab.models.assist import AssistController
 from handlab.models.pairing import pair_emg_fsr
-from handlab.models.rbf import RBFNetworkRegressor, make_bp_network
 
 from ..context import TrialContext, TrialFailed
 from ..loop import tick_loop
-from ..schema import (AssistGraspTrial, EstimatorCalibrationTrial, GraspEstimateTrial,
-                      ReferenceForceTrial)
-from .base import TrialKind, TrialOutcome
+from ..schema.base import Frozen, PositiveFloat, PositiveInt
+from .base import Metric, TrialKind, TrialOutcome, check_named, register_kind
 
-__all__ = ["EstimatorCalibrationKind", "GraspEstimateKind", "ReferenceForceKind",
-           "AssistGraspKind", "RBF_MODEL", "BP_MODEL", "reference_model_name"]
+__all__ = ["EstimatorCalibrationTrial", "GraspEstimateTrial", "ReferenceForceTrial",
+           "AssistGraspTrial", "EstimatorCalibrationKind", "GraspEstimateKind",
+           "ReferenceForceKind", "AssistGraspKind", "RBF_MODEL", "BP_MODEL",
+           "reference_model_name"]
+
+
+class EstimatorCalibrationTrial(Frozen):
+    """Press an object with varying strength while EMG and FSR are recorded; pair them at the
+    FSR rate and fit the force estimators (paper 000: 500 s, 900 pairs train, 100 hold-out)."""
+
+    kind: Literal["estimator-calibration"]
+    object: str | None = None
+    duration_s: PositiveFloat = 500.0
+    n_train: PositiveInt = 900
+    n_holdout: PositiveInt = 100
+    instruction: str = "Press the object from both sides, varying your strength."
+
+
+class GraspEstimateTrial(Frozen):
+    """Grasp and hold an object; the estimators run online next to the FSR."""
+
+    kind: Literal["grasp-estimate"]
+    phase: Literal["verification", "comparison"]
+    object: str | None = None
+    duration_s: PositiveFloat = 60.0
+
+
+class ReferenceForceTrial(Frozen):
+    """Measure the force needed to grasp an object: by FSR, or by EMG where contact is poor."""
+
+    kind: Literal["reference-force"]
+    object: str | None = None
+    duration_s: PositiveFloat = 20.0
+    source: Literal["fsr", "emg", "auto"] = "auto"
+    poor_contact_ratio: Annotated[float, Field(gt=0, lt=1)] = 0.5
+
+
+class AssistGraspTrial(Frozen):
+    """Grasp with the glove closed; it supplies F_ref - F_EMG (assist as needed)."""
+
+    kind: Literal["aan-grasp"]
+    object: str | None = None
+    duration_s: PositiveFloat = 60.0
+    grasp: Literal["palmar", "pincer"] | None = None
+
+
+_MSE = Metric(("mse_rbf_n2", "mse_bp_n2"),
+              "mean squared error of the RBF and BP force estimates against the FSR (N^2)")
+_REFERENCE = Metric(("f_ref_n", "source"),
+                    "force needed to grasp the object (N) and where it was measured (fsr/emg)")
+
+
+def _glove_problems(spec: Any, protocol: Any, block: Any, key: str) -> Iterator[str]:
+    """A glove-study trial names an object (key or block factor) and needs [estimator]."""
+    yield from check_named(key, spec.kind, "object", spec.object, block.factors,
+                           protocol.objects)
+    if protocol.estimator is None:
+        yield f"{key}: a {spec.kind} trial needs an [estimator] section"
 
 RBF_MODEL = "estimator:rbf"
 BP_MODEL = "estimator:bp"
@@ -95,6 +153,7 @@ def _mse(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.mean((np.asarray(a) - np.asarray(b)) ** 2)) if len(a) else float("nan")
 
 
+@register_kind
 class EstimatorCalibrationKind(TrialKind):
     """Press the object with varying strength for ``duration_s``; pair EMG RMS with F_FSR at
     the FSR rate; the first ``n_train`` pairs train the RBF and BP networks, the next
@@ -102,6 +161,23 @@ class EstimatorCalibrationKind(TrialKind):
 
     name = "estimator-calibration"
     spec_model = EstimatorCalibrationTrial
+    measurement = False
+
+    @classmethod
+    def preload(cls) -> None:
+        import handlab.models.rbf  # noqa: F401
+    metrics = {"mse": _MSE,
+               "estimated-force": Metric(("mean_f_fsr_n",),
+                                         "mean FSR force over the recording (N)")}
+
+    @classmethod
+    def check(cls, spec, protocol, block, key) -> Iterator[str]:
+        yield from _glove_problems(spec, protocol, block, key)
+        rate = next((r.fsr_rate_hz for r in protocol.roles.values() if r.kind == "glove"), None)
+        if rate is not None and spec.n_train + spec.n_holdout > spec.duration_s * rate:
+            yield (f"{key}.n_train: {spec.n_train} + n_holdout {spec.n_holdout} pairs need "
+                   f"{(spec.n_train + spec.n_holdout) / rate:g} s at the FSR rate of "
+                   f"{rate:g} Hz; duration_s is {spec.duration_s:g}")
 
     def run(self) -> TrialOutcome:
         ctx, s = self.ctx, self.spec
@@ -119,6 +195,8 @@ class EstimatorCalibrationKind(TrialKind):
             raise TrialFailed(f"calibration gave {len(X)} EMG/FSR pairs; {need} are needed")
         X, y = X[-need:], y[-need:]
         Xtr, ytr, Xho, yho = X[:s.n_train], y[:s.n_train], X[s.n_train:], y[s.n_train:]
+        from handlab.models.rbf import RBFNetworkRegressor, make_bp_network
+
         rbf = RBFNetworkRegressor(n_centers=est.rbf_centers, random_state=ctx.random_state)
         rbf.fit(Xtr, ytr)
         bp = make_bp_network(hidden_layer_sizes=tuple(est.bp_hidden),
@@ -151,12 +229,20 @@ def _record_grasp(ctx: TrialContext, name: str, cue: str, text: str,
     return rec
 
 
+@register_kind
 class GraspEstimateKind(TrialKind):
     """Grasp and hold; F_EMG of both networks next to F_FSR (inter-session verification on
     the wood block and the screwdriver, the estimator comparison on four objects)."""
 
     name = "grasp-estimate"
     spec_model = GraspEstimateTrial
+    metrics = {"mse": _MSE,
+               "estimated-force": Metric(("mean_f_fsr_n", "mean_f_emg_n"),
+                                         "mean FSR force and mean EMG force estimate (N)")}
+
+    @classmethod
+    def check(cls, spec, protocol, block, key) -> Iterator[str]:
+        yield from _glove_problems(spec, protocol, block, key)
 
     def run(self) -> TrialOutcome:
         ctx, s = self.ctx, self.spec
@@ -179,11 +265,19 @@ class GraspEstimateKind(TrialKind):
         return TrialOutcome(summary=dict(res), results=[res])
 
 
+@register_kind
 class ReferenceForceKind(TrialKind):
     """The force needed to grasp an object, by FSR, or by EMG where contact is poor."""
 
     name = "reference-force"
     spec_model = ReferenceForceTrial
+    metrics = {"reference-force": _REFERENCE,
+               "estimated-force": Metric(("mean_f_fsr_n", "mean_f_emg_n"),
+                                         "mean FSR force and mean EMG force estimate (N)")}
+
+    @classmethod
+    def check(cls, spec, protocol, block, key) -> Iterator[str]:
+        yield from _glove_problems(spec, protocol, block, key)
 
     def run(self) -> TrialOutcome:
         ctx, s = self.ctx, self.spec
@@ -206,11 +300,23 @@ class ReferenceForceKind(TrialKind):
         return TrialOutcome(summary=dict(res), results=[res])
 
 
+@register_kind
 class AssistGraspKind(TrialKind):
     """AAN grasp: the glove stays closed and supplies F_assist = F_ref - F_EMG every tick."""
 
     name = "aan-grasp"
     spec_model = AssistGraspTrial
+    metrics = {"assist-share": Metric(("mean_assist_n", "assist_share"),
+                                      "mean glove assistance (N) and its share of F_ref"),
+               "reference-force": _REFERENCE,
+               "estimated-force": Metric(("mean_f_emg_n", "mean_f_fsr_n"),
+                                         "mean EMG force estimate and mean FSR force (N)")}
+
+    @classmethod
+    def check(cls, spec, protocol, block, key) -> Iterator[str]:
+        yield from _glove_problems(spec, protocol, block, key)
+        if protocol.assist is None:
+            yield f"{key}: an aan-grasp trial needs an [assist] section"
 
     def run(self) -> TrialOutcome:
         ctx, s = self.ctx, self.spec

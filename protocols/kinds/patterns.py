@@ -12,23 +12,89 @@ trial, in file order, each contributing its ``repetitions``.
 
 from __future__ import annotations
 
-from typing import Any
+from collections.abc import Iterator
+from typing import Annotated, Any, Literal
 
 import numpy as np
+from pydantic import Field, model_validator
 
-# models.patterns loads scikit-learn only when it fits (so that protocols.schema can read its
-# defaults cheaply); loading it with this trial kind keeps the import out of the first fit.
-import sklearn.svm  # noqa: F401
-from handlab.models.patterns import (DOFS, RELAXATION, fit_pattern_svm, pattern_state, split_recording,
-                             success_ratios)
+# models.patterns loads scikit-learn only when it fits, so that its defaults are cheap to read
+from handlab.models.patterns import (DOFS, FIT_MAX_SAMPLES, RELAXATION, SEARCH_MAX_SAMPLES,
+                                     fit_pattern_svm, pattern_state, split_recording,
+                                     success_ratios)
 
 from ..context import TrialContext, TrialFailed
 from ..loop import tick_loop
-from ..schema import MotionPatternCalibrationTrial, MotionPatternSvmTrial
-from .base import TrialKind, TrialOutcome
+from ..schema.base import Frozen, NonNegativeFloat, PositiveFloat, PositiveInt
+from .base import Metric, TrialKind, TrialOutcome, register_kind
 
-__all__ = ["MotionPatternCalibrationKind", "MotionPatternSvmKind", "GROUP_DATA", "SVM_MODEL",
+__all__ = ["MotionPatternCalibrationTrial", "MotionPatternSvmTrial",
+           "MotionPatternCalibrationKind", "MotionPatternSvmKind", "GROUP_DATA", "SVM_MODEL",
            "session_index", "session_key", "describe_pattern", "ROWS"]
+
+_USED_PATTERNS = [1, 2, 7, 9, 10, 15, 19, 24, 26, 27]
+
+
+class MotionPatternCalibrationTrial(Frozen):
+    """Record one group (repetition) of prompted hand motion patterns (paper 001, 4.1).
+
+    For each pattern of ``patterns`` in order, the display shows the pattern (its number and
+    the state of thumb, index and the other three fingers) for ``prepare_s``, then gives the
+    go cue and ``record_s`` of EMG are recorded: relax, contract, hold (more than half of the
+    recording), relax. ``group`` is the repetition number within the recording session (the
+    paper's "group of Raw Data"); when it is not given, the block factor ``group`` supplies it.
+    The recordings are saved with the session for the ``motion-pattern-svm`` step.
+    """
+
+    kind: Literal["motion-pattern-calibration"]
+    group: PositiveInt | None = None
+    patterns: list[Annotated[int, Field(ge=1, le=27)]] = Field(
+        default_factory=lambda: list(_USED_PATTERNS), min_length=1)
+    record_s: PositiveFloat = 5.0
+    prepare_s: NonNegativeFloat = 2.0
+    instruction: str = ("Relax; at the go signal perform the pattern shown, hold it, then "
+                        "relax again.")
+
+    @model_validator(mode="after")
+    def _unique(self) -> "MotionPatternCalibrationTrial":
+        if len(set(self.patterns)) != len(self.patterns):
+            raise ValueError(f"patterns {self.patterns} repeats a pattern")
+        return self
+
+
+class MotionPatternSvmTrial(Frozen):
+    """Fit the pattern SVMs on this recording session's groups and prove them (paper 001, 4.1).
+
+    Clustering I (Threshold data, no relaxation) and II (Steady data, relaxation from the Raw
+    data) of ``train_groups`` train one RBF SVM each (one-vs-one), C = 2^c and gamma = 2^g
+    (V^-2) chosen by leave-one-group-out grid search over ``c_exponents`` x
+    ``gamma_exponents``; the proof uses the Threshold data (III) and the Transient data (IV) of
+    ``proof_group``, which no training step sees. ``search_max_samples`` and
+    ``fit_max_samples`` default to ``handlab.models.patterns.SEARCH_MAX_SAMPLES`` and
+    ``FIT_MAX_SAMPLES``. ``table6_session`` is the recording session (1-based, over the
+    schedule) the report shows in the layout of the paper's Table 6 (the paper's is the 5th).
+    """
+
+    kind: Literal["motion-pattern-svm"]
+    train_groups: list[PositiveInt] = Field(default_factory=lambda: [1, 2, 3, 4], min_length=2)
+    proof_group: PositiveInt = 5
+    threshold_v: PositiveFloat = 0.5
+    transient_samples: Annotated[int, Field(ge=0)] = 25
+    c_exponents: list[int] = Field(default_factory=lambda: list(range(2, 9)), min_length=1)
+    gamma_exponents: list[int] = Field(default_factory=lambda: list(range(-4, 3)), min_length=1)
+    search_max_samples: Annotated[int, Field(ge=20)] = SEARCH_MAX_SAMPLES
+    fit_max_samples: Annotated[int, Field(ge=20)] | None = FIT_MAX_SAMPLES
+    table6_session: PositiveInt = 5
+
+    @model_validator(mode="after")
+    def _groups(self) -> "MotionPatternSvmTrial":
+        if len(set(self.train_groups)) != len(self.train_groups):
+            raise ValueError(f"train_groups {self.train_groups} repeats a group")
+        if self.proof_group in self.train_groups:
+            raise ValueError(f"proof_group {self.proof_group} is also a training group "
+                             f"{self.train_groups}; the proof must use data never trained on")
+        return self
+
 
 #: Model-name prefix of a saved group of recordings.
 GROUP_DATA = "motion-pattern-group"
@@ -79,6 +145,13 @@ def _roles(ctx: TrialContext) -> tuple[str, str]:
     return emg, screen
 
 
+def _needs_roles(spec: Any, protocol: Any, key: str) -> Iterator[str]:
+    for need in ("emg", "display"):
+        if not any(r.kind == need for r in protocol.roles.values()):
+            yield f"{key}: a {spec.kind} trial needs a '{need}' role under [roles]"
+
+
+@register_kind
 class MotionPatternCalibrationKind(TrialKind):
     """Record one group: each pattern shown for ``prepare_s``, then ``record_s`` recorded.
 
@@ -89,6 +162,14 @@ class MotionPatternCalibrationKind(TrialKind):
 
     name = "motion-pattern-calibration"
     spec_model = MotionPatternCalibrationTrial
+    measurement = False
+
+    @classmethod
+    def check(cls, spec, protocol, block, key) -> Iterator[str]:
+        yield from _needs_roles(spec, protocol, key)
+        if spec.group is None and "group" not in block.factors:
+            yield (f"{key}.group: a motion-pattern-calibration trial needs a group, either as "
+                   "its 'group' key or as a block factor 'group'")
 
     def run(self) -> TrialOutcome:
         ctx, s = self.ctx, self.spec
@@ -186,8 +267,9 @@ class _Sets:
         return np.concatenate(X), np.concatenate(y), np.concatenate(G)
 
 
+@register_kind
 class MotionPatternSvmKind(TrialKind):
-    """Fit and prove the SVMs of one recording session (module notes; PROTOCOLS.md 6b).
+    """Fit and prove the SVMs of one recording session (module notes).
 
     Result rows, one per (row, pattern): ``session_index, session_key, row`` ((I), (II),
     (I,III), (II,III), (I,IV), (II,IV)), ``training`` (I or II), ``proof`` (III, IV or empty
@@ -204,6 +286,29 @@ class MotionPatternSvmKind(TrialKind):
 
     name = "motion-pattern-svm"
     spec_model = MotionPatternSvmTrial
+    metrics = {
+        "success-ratio": Metric(("success_ratio", "n_samples", "n_correct"),
+                                "share of a pattern's samples the SVM classifies as that pattern"),
+        "svm-parameters": Metric(("C", "gamma", "cv_accuracy"),
+                                 "C, gamma (V^-2) and grid-search accuracy of the clustering's "
+                                 "SVM"),
+    }
+
+    @classmethod
+    def preload(cls) -> None:
+        import sklearn.svm  # noqa: F401
+
+    @classmethod
+    def check(cls, spec, protocol, block, key) -> Iterator[str]:
+        yield from _needs_roles(spec, protocol, key)
+        if "group" not in block.factors:
+            recorded = {u.group for u in block.trials if u.kind == "motion-pattern-calibration"}
+            missing = [g for g in [*spec.train_groups, spec.proof_group] if g not in recorded]
+            if missing:
+                yield (f"{key}: group(s) {missing} of train_groups {spec.train_groups} / "
+                       f"proof_group {spec.proof_group} are not recorded by a "
+                       f"motion-pattern-calibration trial of block '{block.id}' (it records "
+                       f"{sorted(g for g in recorded if g is not None)})")
 
     def _groups(self, key: str) -> dict[int, dict[str, Any]]:
         ctx, s = self.ctx, self.spec

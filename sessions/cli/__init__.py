@@ -40,6 +40,9 @@ def build_parser() -> argparse.ArgumentParser:
     rep = sub.add_parser("report", help="write report.html and report.md for a store")
     rep.add_argument("store", type=Path)
     rep.add_argument("--out", type=Path, required=True)
+    rep.add_argument("--sections", nargs="+", metavar="SECTION",
+                     help="report these sections instead of the protocol's [analysis] report "
+                          "list (e.g. for a store whose protocol has none)")
 
     e = sub.add_parser("export", help="export tidy tables and raw streams")
     e.add_argument("store", type=Path)
@@ -84,6 +87,14 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _check_analysis(loaded: object) -> None:
+    """The protocol's ``[analysis] report`` names registered report sections (the analysis
+    package's registry, which the protocol loader below it cannot see)."""
+    from handlab.analysis.sections import check_report_sections
+
+    check_report_sections(list(loaded.model.analysis.report), loaded.path)
+
+
 def _cmd_validate(args: argparse.Namespace) -> int:
     from handlab.protocols.loader import parse_protocol, read_toml
     from handlab.protocols.plan import expand_plan
@@ -92,10 +103,15 @@ def _cmd_validate(args: argparse.Namespace) -> int:
     data, text = read_toml(args.file)
     if "session" in data:
         s = load_session(args.file)
+        _check_analysis(s.protocol)
         plan = expand_plan(s.protocol.model, list(s.model.subjects.ids), s.model.session.seed)
+        n, planned = len(s.model.subjects.ids), s.protocol.model.protocol.subjects_planned
         print(f"ok: session '{s.model.session.id}' runs protocol '{s.protocol.model.protocol.id}' "
-              f"for {len(s.model.subjects.ids)} subjects: {len(plan)} plan entries; roles bound: "
+              f"for {n} subjects: {len(plan)} plan entries; roles bound: "
               + ", ".join(f"{r}={b.driver}" for r, b in s.model.devices.items()))
+        if planned is not None and planned != n:
+            print(f"   the protocol plans {planned} subject{'s' if planned != 1 else ''}; this "
+                  f"session runs {n}")
         sch = s.model.schedule
         changed = [f"{b} repetitions {n}" for b, n in sch.repetitions.items()] + \
                   [f"{b} rest_after_s {v:g}" for b, v in sch.rest_after_s.items()]
@@ -104,6 +120,7 @@ def _cmd_validate(args: argparse.Namespace) -> int:
                   + (f" ({sch.note})" if sch.note else ""))
     else:
         p = parse_protocol(data, text, args.file)
+        _check_analysis(p)
         n = len(expand_plan(p.model, ["S1"], 0))
         print(f"ok: protocol '{p.model.protocol.id}' ({len(p.model.blocks)} blocks, {n} plan "
               f"entries per subject, roles: {', '.join(p.model.roles)})")
@@ -112,7 +129,9 @@ def _cmd_validate(args: argparse.Namespace) -> int:
 
 def _cmd_run(args: argparse.Namespace) -> int:
     from handlab.sessions.runner import run_session
+    from handlab.sessions.schema import load_session
 
+    _check_analysis(load_session(args.session).protocol)   # before an hour of trials
     say = None if args.quiet else (lambda m: print(m, flush=True))
     summary = run_session(args.session, store_path=args.store, seed=args.seed,
                           resume=args.resume, progress=say)
@@ -130,7 +149,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
 def _cmd_report(args: argparse.Namespace) -> int:
     from handlab.analysis.report import write_report
 
-    print(f"report: {write_report(args.store, args.out)}")
+    print(f"report: {write_report(args.store, args.out, sections=args.sections)}")
     return 0
 
 
@@ -282,10 +301,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.WARNING,
                         format="%(levelname)s %(name)s: %(message)s")
+    from handlab.devices.errors import DeviceError
+    from handlab.models.errors import HandlabError
     from handlab.protocols.errors import ProtocolError
-    from handlab.sessions.runner import RunError
-    from handlab.devices.base import DeviceError
-    from handlab.sessions.store import StoreError
+    from handlab.sessions.errors import RunError, StoreError
 
     try:
         return _COMMANDS[args.command](args)
@@ -300,7 +319,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (StoreError, DeviceError) as exc:
         print(f"handlab: error: {exc}", file=sys.stderr)
         return 1
-    except ValueError as exc:  # StatsError, AnalysisError and other bad input
+    except (HandlabError, ValueError) as exc:  # analysis, statistics, models: bad input
         print(f"handlab: error: {exc}", file=sys.stderr)
         return 2
 

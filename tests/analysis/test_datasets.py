@@ -24,14 +24,13 @@ from handlab.analysis.datasets import (
 )
 from handlab.analysis.errors import AnalysisError
 
-DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "myo-armband-evaluation"
-
 
 @pytest.fixture
-def real_data() -> Path:
-    if not (DATA / "Male0" / "training0").is_dir():
-        pytest.skip(f"Myo armband data set not found at {DATA}; it lives in ../shared/data")
-    return DATA
+def real_data(shared_data: Path) -> Path:
+    data = shared_data / "myo-armband-evaluation"
+    if not (data / "Male0" / "training0").is_dir():
+        pytest.skip(f"Myo armband data set not found at {data}; it lives in ../shared/data")
+    return data
 
 
 def _write_fake(root: Path, subjects=("S0", "S1"), n_samples: int = 200, seed: int = 0) -> Path:
@@ -109,7 +108,7 @@ def test_root_without_subjects(tmp_path):
 def test_unknown_subject_names_the_folder(tmp_path):
     root = _write_fake(tmp_path / "myo", subjects=("Male1",))
     with pytest.raises(DatasetError, match=re.escape(
-            f"'Male2' is not in {root}; allowed: Male1; did you mean 'Male1'?")):
+            f"'Male2' is not in {root}; allowed: Male1. Did you mean 'Male1'?")):
         read_myo_armband(root, subjects=["Male2"])
     with pytest.raises(DatasetError, match=r"expected a list of names such as \['Male1'\]"):
         read_myo_armband(root, subjects="Male1")
@@ -118,7 +117,7 @@ def test_unknown_subject_names_the_folder(tmp_path):
 def test_unknown_session(tmp_path):
     root = _write_fake(tmp_path / "myo", subjects=("S0",))
     with pytest.raises(DatasetError, match=r"'test0' is not in the data set's sessions; "
-                                           r"allowed: training0, Test0, Test1; did you mean"):
+                                           r"allowed: training0, Test0, Test1\. Did you mean"):
         read_myo_armband(root, sessions=["test0"])
 
 
@@ -236,7 +235,7 @@ def test_tuned_decoders_on_fake_data(tmp_path, decoder):
 
 @pytest.mark.parametrize("kwargs, match", [
     ({"decoder": "svn"}, (r"Invalid value for the 'decoder' parameter. Allowed values are "
-                          r"'lda', 'svm', 'elm', but got 'svn' instead; did you mean 'svm'\?")),
+                          r"'lda', 'svm', 'elm', but got 'svn' instead\. Did you mean 'svm'\?")),
     ({"decoder": "lda", "window": 2}, (r"Invalid feature settings: window must be >= 5 samples "
                                        r"for features \('mav', .*'ar'\) with ar_order=4, got 2")),
     ({"decoder": "lda", "features": ("mav", "hist")},

@@ -1,10 +1,12 @@
-"""Tidy tables, CSV export and the force-level-tracking report, on a synthetic store.
+"""Tidy tables, CSV export and the report of force-level tracking, on a synthetic store.
 
 The store is written with ``sessions.store.Store`` the way the runner writes it: 4 subjects x
 3 objects x 3 force levels, thumb forces built so that every settling time is known exactly
 (the force is outside the +-0.03 N band until ``start + tau`` and inside after it), sim-03's
 box level at 0.6 N never settles, one attempt is aborted by a "crash" and one fails (both are
-run again and completed).
+run again and completed). The stored protocol is the library's force-level-tracking text with
+``[analysis] report = ["force-tracking"]``; a copy of it under another id, with other objects
+and force levels, is reported in full too.
 """
 
 from __future__ import annotations
@@ -25,10 +27,10 @@ from handlab.analysis.errors import AnalysisError
 from handlab.analysis.export import export_csv
 from handlab.analysis.report import write_report
 from handlab.analysis.store_io import attempts_table, force_trace, trials_table
+from handlab.protocols import LIBRARY_DIR
 from handlab.sessions.store import Store, StoreReader, TrialRecord
 
-PROTOCOL_PATH = Path(__file__).resolve().parents[1] / "protocols" / "library" / \
-    "force-level-tracking.toml"
+PROTOCOL_PATH = LIBRARY_DIR / "force-level-tracking.toml"
 SUBJECTS = ("sim-01", "sim-02", "sim-03", "sim-04")
 OBJECTS = ("box", "cylinder", "sphere")
 LEVELS = (0.2, 0.4, 0.6)
@@ -43,21 +45,51 @@ SEED = 20190701
 SESSION = "force-tracking-dry-run"
 
 
-def settling_times(level_s: float, subjects: tuple[str, ...] = SUBJECTS) -> dict[
-        tuple[str, str, int], float]:
+def settling_times(level_s: float, subjects: tuple[str, ...] = SUBJECTS,
+                   objects: tuple[str, ...] = OBJECTS, levels: tuple[float, ...] = LEVELS
+                   ) -> dict[tuple[str, str, int], float]:
     """Designed settling times in s (multiples of 0.01 s, 5-40 % of the level)."""
     rng = np.random.default_rng(SEED)
     lo, hi = int(0.05 * level_s * RATE_HZ), int(0.4 * level_s * RATE_HZ)
     return {(s, o, li): int(rng.integers(lo, hi)) / RATE_HZ
-            for s in subjects for o in OBJECTS for li in range(len(LEVELS))}
+            for s in subjects for o in objects for li in range(len(levels))}
+
+
+def protocol_text(*, report: str | None = 'report = ["force-tracking"]',
+                  protocol_id: str | None = None, objects: tuple[str, str] | None = None,
+                  levels: tuple[float, ...] | None = None) -> str:
+    """The library's force-level-tracking protocol text with ``report`` as its only
+    ``[analysis] report`` line (none when None); optionally under another ``protocol_id``,
+    with two other ``objects`` (for box and sphere; the cylinder is dropped) and other force
+    ``levels``."""
+    text = re.sub(r"(?m)^report = .*\n", "", PROTOCOL_PATH.read_text())
+    edits = []
+    if report is not None:
+        edits.append(("[analysis]\n", f"[analysis]\n{report}\n"))
+    if protocol_id is not None:
+        edits.append(('id = "force-level-tracking"\n', f'id = "{protocol_id}"\n'))
+    if objects is not None:
+        edits += [('factors = { object = ["box", "cylinder", "sphere"] }',
+                   "factors = { object = [" + ", ".join(f'"{o}"' for o in objects) + "] }"),
+                  ("[objects.box]\n", f"[objects.{objects[0]}]\n"),
+                  ("[objects.sphere]\n", f"[objects.{objects[1]}]\n"),
+                  ('[objects.cylinder]\nshape = "cylinder"\nsize_mm = [100, 75, 75]\n\n', "")]
+    if levels is not None:
+        edits.append(("levels_n = [0.2, 0.4, 0.6]",
+                      "levels_n = [" + ", ".join(f"{x:g}" for x in levels) + "]"))
+    for old, new in edits:
+        assert text.count(old) == 1, old
+        text = text.replace(old, new)
+    return text
 
 
 def _thumb_force(rng: np.random.Generator, subject: str, obj: str, level_s: float,
-                 taus: dict, unsettled: tuple | None) -> np.ndarray:
+                 taus: dict, unsettled: tuple | None,
+                 levels: tuple[float, ...] = LEVELS) -> np.ndarray:
     """|f_T| in N at 100 Hz over grasp + 3 levels + release, with known settling."""
     n_grasp, n_level = int(GRASP_S * RATE_HZ), int(level_s * RATE_HZ)
     parts = [np.linspace(0.0, 0.1, n_grasp, endpoint=False)]
-    for li, target in enumerate(LEVELS):
+    for li, target in enumerate(levels):
         k = np.arange(n_level)
         n_tau = int(round(taus[(subject, obj, li)] * RATE_HZ))
         f = np.empty(n_level)
@@ -77,8 +109,9 @@ def _thumb_force(rng: np.random.Generator, subject: str, obj: str, level_s: floa
 
 
 def _track_record(rng: np.random.Generator, subject: str, obj: str, t0: float, level_s: float,
-                  taus: dict, unsettled: tuple | None) -> tuple[TrialRecord, float]:
-    f_t = _thumb_force(rng, subject, obj, level_s, taus, unsettled)
+                  taus: dict, unsettled: tuple | None,
+                  levels: tuple[float, ...] = LEVELS) -> tuple[TrialRecord, float]:
+    f_t = _thumb_force(rng, subject, obj, level_s, taus, unsettled, levels)
     n = len(f_t)
     t = t0 + np.arange(n) / RATE_HZ
     force = np.zeros((n, 9))
@@ -87,7 +120,7 @@ def _track_record(rng: np.random.Generator, subject: str, obj: str, t0: float, l
     force[:, 6:9] = 0.5 * f_t[:, None] * np.array([0.8, 0.6, 0.0])
     channels = [f"{f}_{a}" for f in ("thumb", "index", "middle") for a in "xyz"]
     results, target = [], np.zeros(n)
-    for li, level in enumerate(LEVELS):
+    for li, level in enumerate(levels):
         i0 = int((GRASP_S + li * level_s) * RATE_HZ)
         i1 = i0 + int(level_s * RATE_HZ)
         # like the runner: the object is repeated in the result row
@@ -114,10 +147,11 @@ def _track_record(rng: np.random.Generator, subject: str, obj: str, t0: float, l
 
 
 def _create_session(store: Store, plan: list[dict], subjects: tuple[str, ...],
-                    protocol_id: str = "force-level-tracking") -> int:
-    text = PROTOCOL_PATH.read_text()
+                    protocol_id: str = "force-level-tracking", text: str | None = None,
+                    name: str = SESSION) -> int:
+    text = protocol_text() if text is None else text
     return store.create_session(
-        name=SESSION, study="force-level-tracking",
+        name=name, study="force-level-tracking",
         session_text="[session]\nid = 'force-tracking-dry-run'\n",
         session_sha256=hashlib.sha256(b"session").hexdigest(),
         protocol_id=protocol_id, protocol_text=text,
@@ -130,23 +164,26 @@ def _create_session(store: Store, plan: list[dict], subjects: tuple[str, ...],
 
 def build_store(path: Path, *, subjects: tuple[str, ...] = SUBJECTS, level_s: float = 100.0,
                 unsettled: tuple | None = UNSETTLED, aborted: tuple | None = ABORTED,
-                failed: tuple | None = FAILED) -> Path:
-    """Write the synthetic force-level-tracking store described in the module docstring."""
-    taus = settling_times(level_s, subjects)
+                failed: tuple | None = FAILED, objects: tuple[str, ...] = OBJECTS,
+                levels: tuple[float, ...] = LEVELS, text: str | None = None,
+                protocol_id: str = "force-level-tracking") -> Path:
+    """Write the synthetic force-level-tracking store described in the module docstring
+    (``text``: the stored protocol text, default :func:`protocol_text`)."""
+    taus = settling_times(level_s, subjects, objects, levels)
     rng = np.random.default_rng(SEED)
     plan, index = [], 0
     for s in subjects:
         plan.append({"index": index, "subject": s, "block": "myocontrol-calibration", "trial": 0,
                      "kind": "synergy-calibration", "conditions": {}})
         index += 1
-        for ti, o in enumerate(OBJECTS):
+        for ti, o in enumerate(objects):
             plan.append({"index": index, "subject": s, "block": "force-tracking", "trial": ti,
                          "kind": "track-force-levels", "conditions": {"object": o}})
             plan.append({"index": index + 1, "subject": s, "block": "force-tracking",
                          "trial": ti, "kind": "rest", "conditions": {"object": o}})
             index += 2
     with Store(path) as store:
-        sid = _create_session(store, plan, subjects)
+        sid = _create_session(store, plan, subjects, protocol_id, text)
         clock = 0.0
         for entry in plan:
             s, kind = entry["subject"], entry["kind"]
@@ -173,7 +210,8 @@ def build_store(path: Path, *, subjects: tuple[str, ...] = SUBJECTS, level_s: fl
                         outcome={"reason": "no tripod grasp within 30 s"}))
                     clock += 30.0
                 aid = store.begin_attempt(sid, entry, clock)
-                record, dur = _track_record(rng, s, obj, clock, level_s, taus, unsettled)
+                record, dur = _track_record(rng, s, obj, clock, level_s, taus, unsettled,
+                                            levels)
                 store.finish_attempt(sid, aid, record)
                 clock += dur
         store.set_session_status(sid, "completed")
@@ -181,12 +219,12 @@ def build_store(path: Path, *, subjects: tuple[str, ...] = SUBJECTS, level_s: fl
 
 
 def tiny_store(path: Path, *, kind: str, results: list[dict], subject: str = "sim-01",
-               protocol_id: str = "force-level-tracking") -> Path:
+               protocol_id: str = "force-level-tracking", text: str | None = None) -> Path:
     """A store with one completed attempt of ``kind`` holding ``results`` (no streams)."""
     entry = {"index": 0, "subject": subject, "block": "b", "trial": 0, "kind": kind,
              "conditions": {}}
     with Store(path) as store:
-        sid = _create_session(store, [entry], (subject,), protocol_id)
+        sid = _create_session(store, [entry], (subject,), protocol_id, text)
         aid = store.begin_attempt(sid, entry, 0.0)
         store.finish_attempt(sid, aid, TrialRecord(status="completed", duration_s=1.0,
                                                    results=results))
@@ -247,6 +285,25 @@ def test_trials_table_has_one_row_per_level_with_the_designed_settling_times(
     assert len(rerun) == 3
 
 
+@pytest.mark.parametrize("metrics, dropped", [
+    ('["settling-time", "sse"]', ["mean_force_n", "sd_force_n"]),
+    ('["sse"]', ["settled", "settling_time_s", "mean_force_n", "sd_force_n"]),
+    (None, []),                                    # the key left out: every metric
+    ('["settling_time"]', []),                     # a name no kind offers (a stored protocol
+])                                                 # from before names were checked): all kept
+def test_trials_table_holds_the_requested_metrics(tmp_path: Path, metrics: str | None,
+                                                   dropped: list[str]) -> None:
+    line = 'metrics = ["settling-time", "sse", "level-force"]\n'
+    text = protocol_text()
+    assert text.count(line) == 1
+    text = text.replace(line, "" if metrics is None else f"metrics = {metrics}\n")
+    path = build_store(tmp_path / "m.sqlite", subjects=SUBJECTS[:2], level_s=SMALL_LEVEL_S,
+                       text=text)
+    with StoreReader(path) as reader:
+        df = trials_table(reader)
+    assert list(df.columns) == [c for c in EXPECTED_TRIAL_COLUMNS if c not in dropped]
+
+
 def test_attempts_table_lists_every_attempt_with_its_reason(small_store: Path) -> None:
     with StoreReader(small_store) as reader:
         df = attempts_table(reader)
@@ -281,8 +338,47 @@ def test_unknown_measurement_kind_with_results_is_an_error(tmp_path: Path) -> No
     path = tiny_store(tmp_path / "s.sqlite", kind="perform-gesture", results=[{"target": 1}])
     with StoreReader(path) as reader, pytest.raises(
             AnalysisError, match=r"kind 'perform-gesture'\) has 1 result row\(s\) but "
-                                 r"analysis\.store_io has no table builder.*KIND_ROWS"):
+                                 r"analysis\.store_io has no table builder for kind "
+                                 r"'perform-gesture'; known kinds: \[.*'track-force-levels'\]\. "
+                                 r"Register one with handlab\.analysis\.store_io\.register_rows\."):
         trials_table(reader)
+
+
+def test_a_new_trial_kind_needs_no_row_builder(tmp_path: Path,
+                                                monkeypatch: pytest.MonkeyPatch) -> None:
+    """A trial kind added as one module of handlab.protocols.kinds, with no row builder in
+    analysis, has its stored result rows in the trials table as it wrote them."""
+    from typing import Literal
+
+    from handlab.protocols.kinds import base
+    from handlab.protocols.schema.base import Frozen
+
+    class PinchSpec(Frozen):
+        kind: Literal["pinch-hold"]
+
+    class PinchHold(base.TrialKind):
+        name = "pinch-hold"
+        spec_model = PinchSpec
+
+        def run(self):  # pragma: no cover - never run here
+            raise NotImplementedError
+
+    monkeypatch.setitem(base._REGISTRY, "pinch-hold", PinchHold)
+    path = tiny_store(tmp_path / "s.sqlite", kind="pinch-hold",
+                      results=[{"hold_s": 2.5, "force_n": 1.25}, {"hold_s": 3.0, "force_n": 1.5}])
+    with StoreReader(path) as reader:
+        df = trials_table(reader)
+    assert sorted(df.columns[-2:]) == ["force_n", "hold_s"]
+    assert df["force_n"].tolist() == [1.25, 1.5]
+
+
+def test_trials_table_with_kind_adds_the_trial_kind_as_last_column(small_store: Path) -> None:
+    with StoreReader(small_store) as reader:
+        plain = trials_table(reader)
+        df = trials_table(reader, with_kind=True)
+    assert list(df.columns) == EXPECTED_TRIAL_COLUMNS + ["kind"]
+    assert set(df["kind"]) == {"track-force-levels"}
+    pd.testing.assert_frame_equal(df.drop(columns="kind"), plain)
 
 
 def test_completed_tracking_trial_without_results_is_an_error(tmp_path: Path) -> None:
@@ -418,13 +514,16 @@ def test_report_files_and_speed(report: dict) -> None:
 @pytest.mark.parametrize("fmt", ["html", "md"])
 def test_report_header(report: dict, full_store: Path, fmt: str) -> None:
     text = report[fmt]
-    sha = hashlib.sha256(PROTOCOL_PATH.read_text().encode()).hexdigest()
-    assert "force-level-tracking version 1" in text
+    sha = hashlib.sha256(protocol_text().encode()).hexdigest()
+    assert "Report: Grasp strength regulation with vibrotactile feedback (UB Hand)" in text
+    assert "Protocol: force-level-tracking version 1 (source: 002_fe7c396ea3d92966.txt)" in text
     assert sha in text
     assert f"{SESSION} (status completed, seed {SEED})" in text
-    assert "Subjects: 4 (sim-01, sim-02, sim-03, sim-04)" in text
+    assert "Subjects: 4 of 4 planned (sim-01, sim-02, sim-03, sim-04)" in text
     assert "handlab 0.1.0" in text and "numpy 2.4.6" in text
-    assert "30 in all, 28 completed, 1 aborted, 1 failed" in text
+    assert ("Attempts: 30 in all, 28 completed, 1 aborted, 1 failed; of these, trials of the "
+            "kinds reported below: track-force-levels: 14 (12 completed, 1 aborted, 1 failed)"
+            ) in text
     assert "all data come from simulated subjects and simulated hardware" in text
     assert "runner stopped during the trial" in text and "no tripod grasp within 30 s" in text
 
@@ -499,33 +598,195 @@ def test_report_with_too_few_complete_subjects_says_why(tmp_path: Path) -> None:
     assert "2 subjects in the analysis (sim-01, sim-02)" in text
 
 
-def test_report_refuses_another_study(tmp_path: Path) -> None:
-    store = tiny_store(tmp_path / "s.sqlite", kind="perform-gesture", results=[],
-                       protocol_id="sign-language")
-    with pytest.raises(AnalysisError, match=r"write_report handles the 'force-level-tracking' "
-                                            r"study and the studies \['target-acquisition', "
-                                            r"'balance', 'aan-grasp', 'esf-grasp-sets', "
-                                            r"'gesture-elm', 'motion-patterns-svm'\], each in a "
-                                            r"store of its own, but the store holds "
-                                            r"protocol\(s\) \['sign-language'\]"):
+def test_report_title_comes_from_the_protocol(report: dict) -> None:
+    assert "<title>handlab report: force-level-tracking</title>" in report["html"]
+    assert report["md"].startswith("# Report: Grasp strength regulation with vibrotactile "
+                                   "feedback (UB Hand)\n")
+
+
+def test_methods_describe_the_metric_without_citing_files(report: dict) -> None:
+    methods = report["md"][report["md"].index("## Methods"):report["md"].index("## Per-level")]
+    assert methods.startswith("## Methods\n\nMetrics: |f_T| is the norm of the thumb fingertip "
+                              "force (3 axes), linearly resampled at 100 Hz")
+    assert "[target - 0.03, target + 0.03] N" in methods
+    assert ".md" not in methods and "section 2" not in methods
+
+
+# -- a copied protocol: other id, objects and force levels ----------------------------------------
+
+COPY_ID = "force-level-tracking-strong"
+COPY_OBJECTS = ("mug", "ball")
+COPY_LEVELS = (0.3, 0.5, 0.8)
+
+
+@pytest.fixture(scope="module")
+def copied_report(tmp_path_factory: pytest.TempPathFactory) -> dict[str, str]:
+    """The report of a store whose protocol is the library's copied under another id, with two
+    other objects and three other force levels (ball at 0.8 N never settles for sim-03)."""
+    root = tmp_path_factory.mktemp("copied")
+    text = protocol_text(protocol_id=COPY_ID, objects=COPY_OBJECTS, levels=COPY_LEVELS)
+    store = build_store(root / "copy.sqlite", level_s=SMALL_LEVEL_S, objects=COPY_OBJECTS,
+                        levels=COPY_LEVELS, text=text, protocol_id=COPY_ID,
+                        unsettled=("sim-03", "ball", 2), aborted=None, failed=None)
+    write_report(store, root / "report")
+    return {"md": (root / "report" / "report.md").read_text(encoding="utf-8"),
+            "html": (root / "report" / "report.html").read_text(encoding="utf-8"),
+            "figures": sorted(p.name for p in (root / "report" / "figures").glob("*.png"))}
+
+
+def test_copied_protocol_gets_the_full_report(copied_report: dict) -> None:
+    md = copied_report["md"]
+    assert f"<title>handlab report: {COPY_ID}</title>" in copied_report["html"]
+    assert f"Protocol: {COPY_ID} version 1" in md
+    table = md[md.index("## Per-level results"):md.index("## Statistics")]
+    rows = [tuple(c.strip() for c in line.strip("|").split("|")[:3])
+            for line in table.splitlines() if line.startswith("| mug |")
+            or line.startswith("| ball |")]
+    assert rows == [("mug", "0.3 N", "4/4"), ("mug", "0.5 N", "4/4"), ("mug", "0.8 N", "4/4"),
+                    ("ball", "0.3 N", "4/4"), ("ball", "0.5 N", "4/4"), ("ball", "0.8 N", "3/4")]
+    assert "0.2 N" not in table and "box" not in table
+    # both ANOVAs ran, on the copied design: 1 object df, 2 level df, 2 interaction df
+    assert md.count("| effect | F | df | p | GG eps | p GG | HF eps | p HF | Mauchly W | "
+                    "p Mauchly |") == 2
+    assert "sim-03 left out of the settling-time ANOVA: ball at 0.8 N never settled." in md
+    assert "3 subjects in the analysis (sim-01, sim-02, sim-04)" in md
+    assert "4 subjects in the analysis (sim-01, sim-02, sim-03, sim-04)" in md
+    interaction = [line for line in md.splitlines() if line.startswith("| object * force level |")]
+    assert [line.split("|")[3].strip() for line in interaction] == ["2, 4", "2, 6"]
+    assert len(APA_F.findall(md)) >= 6
+    assert copied_report["figures"] == sorted(
+        [f"fig6_trace_{s}.png" for s in SUBJECTS] + ["fig7_regulated_force.png",
+                                                    "fig8_boxplots.png"])
+
+
+# -- what a store must hold to be reported --------------------------------------------------------
+
+def test_unknown_section_name_is_an_error_naming_the_key(tmp_path: Path) -> None:
+    text = protocol_text(report='report = ["force-tracking", "force-trackin"]')
+    store = tiny_store(tmp_path / "s.sqlite", kind="rest", results=[], text=text)
+    message = (f"store '{store}', protocol 'force-level-tracking': analysis.report[1]: unknown "
+               "report section 'force-trackin'. Allowed values are 'esf-success-ratios', "
+               "'force-tracking', 'gesture-accuracy', 'glove-assistance', 'gripper-commands', "
+               "'motion-patterns', 'posture-balance', 'reach-targets'. Did you mean "
+               "'force-tracking'?")
+    with pytest.raises(AnalysisError) as info:
         write_report(store, tmp_path / "rep")
+    assert str(info.value) == message
     assert not (tmp_path / "rep").exists()   # nothing written for a store it cannot report
 
 
-def test_report_needs_a_completed_tracking_trial(tmp_path: Path) -> None:
+def test_protocol_without_report_key_says_what_to_add(tmp_path: Path) -> None:
+    store = tiny_store(tmp_path / "s.sqlite", kind="rest", results=[],
+                       text=protocol_text(report=None))
+    with pytest.raises(AnalysisError, match=r"protocol 'force-level-tracking': the protocol has "
+                                            r"no \[analysis\] report key, so there is nothing to "
+                                            r"choose the report's sections by; add report = "
+                                            r"\[\"<section>\", \.\.\.\] to its \[analysis\] "
+                                            r"table, naming sections from 'esf-success-ratios', .*"
+                                            r"'reach-targets', and run the sessions again "
+                                            r"with that protocol; to report this store as it is, "
+                                            r"name the sections: handlab report STORE --out DIR "
+                                            r"--sections NAME \.\.\. \(write_report\(\.\.\., "
+                                            r"sections=\[\.\.\.\]\)\)$"):
+        write_report(store, tmp_path / "rep")
+    assert not (tmp_path / "rep").exists()
+
+
+def test_sections_can_be_given_for_a_protocol_without_report_key(tmp_path: Path) -> None:
+    store = build_store(tmp_path / "s.sqlite", subjects=("sim-01", "sim-02"), level_s=5.0,
+                        unsettled=None, aborted=None, failed=None,
+                        text=protocol_text(report=None))
+    path = write_report(store, tmp_path / "rep", sections=["force-tracking"])
+    md = (path.parent / "report.md").read_text(encoding="utf-8")
+    assert "## Per-level results" in md and "2 subjects in the analysis (sim-01, sim-02)" in md
+    with pytest.raises(AnalysisError, match=r"sections\[0\]: unknown report section "
+                                            r"'posture-balanse'\. Allowed values are .*Did you "
+                                            r"mean 'posture-balance'\?"):
+        write_report(store, tmp_path / "rep", sections=["posture-balanse"])
+
+
+def test_write_report_writes_whatever_registered_sections_the_protocol_lists(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from handlab.analysis import sections
+    from handlab.analysis.render import heading, paragraph
+
+    monkeypatch.setattr(sections, "_SECTIONS", dict(sections._SECTIONS))
+    sections.register_section(
+        "rest-count", description="How many rests.", kinds=("rest",),
+        target=lambda ctx: [heading(2, "Rests"), paragraph(
+            f"{int((ctx.attempts['kind'] == 'rest').sum())} rest attempt(s) in "
+            f"{ctx.protocol['protocol']['id']}")])
+    text = protocol_text(report='report = ["rest-count"]', protocol_id="rest-only")
+    store = tiny_store(tmp_path / "s.sqlite", kind="rest", results=[], text=text,
+                       protocol_id="rest-only")
+    md = (write_report(store, tmp_path / "rep").parent / "report.md").read_text()
+    assert md.endswith("## Rests\n\n1 rest attempt(s) in rest-only\n")
+    assert "; of these, trials of the kinds reported below: rest: 1 (1 completed, 0 aborted, " \
+           "0 failed)" in md
+
+
+def test_report_refuses_sessions_of_different_protocol_texts(tmp_path: Path) -> None:
     store = tiny_store(tmp_path / "s.sqlite", kind="rest", results=[])
-    with pytest.raises(AnalysisError, match=r"has no completed 'track-force-levels' trial"):
+    other = protocol_text(protocol_id="force-level-tracking-copy")
+    with Store(store) as st:
+        _create_session(st, [], ("sim-02",), "force-level-tracking-copy", other, name="second")
+    first = hashlib.sha256(protocol_text().encode()).hexdigest()[:12]
+    second = hashlib.sha256(other.encode()).hexdigest()[:12]
+    with pytest.raises(AnalysisError, match=rf"the sessions ran different protocol texts "
+                                            rf"\(sha256 {first}: session {SESSION}; sha256 "
+                                            rf"{second}: session second\); a report covers one "
+                                            rf"protocol text, so report them from separate "
+                                            rf"stores"):
         write_report(store, tmp_path / "rep")
 
 
+def test_report_needs_a_completed_trial_of_each_section(tmp_path: Path) -> None:
+    store = tiny_store(tmp_path / "s.sqlite", kind="rest", results=[])
+    with pytest.raises(AnalysisError, match=r"analysis\.report\[0\] = 'force-tracking' reads "
+                                            r"trials of kind 'track-force-levels', but the store "
+                                            r"has no completed trial of that kind"):
+        write_report(store, tmp_path / "rep")
+
+
+def test_report_of_a_store_without_sessions_says_run_one(tmp_path: Path) -> None:
+    with Store(tmp_path / "empty.sqlite"):
+        pass
+    with pytest.raises(AnalysisError, match=r"holds no session; run one first"):
+        write_report(tmp_path / "empty.sqlite", tmp_path / "rep")
+
+
+# -- row builders ---------------------------------------------------------------------------------
+
 def test_stored_result_rows_name_what_a_row_lacks_and_drop_condition_columns() -> None:
-    from handlab.analysis.store_io import KIND_ROWS
+    from handlab.analysis.store_io import row_builder
 
     attempt = {"id": 7, "subject": "S01", "conditions": {"condition": "WESF"}}
     with pytest.raises(AnalysisError, match=r"attempt 7 \(subject 'S01'\): esf-grasp result row "
                                             r"lacks \['repetition', 'success'\]"):
-        KIND_ROWS["esf-grasp"](None, attempt, [{"object": "G1", "condition": "WESF"}])
-    rows = KIND_ROWS["esf-grasp"](None, attempt, [{"object": "G1", "condition": "WESF",
-                                                   "repetition": 2, "success": 1}])
+        row_builder("esf-grasp")(None, attempt, [{"object": "G1", "condition": "WESF"}])
+    rows = row_builder("esf-grasp")(None, attempt, [{"object": "G1", "condition": "WESF",
+                                                     "repetition": 2, "success": 1}])
     assert rows[0]["object"] == "G1" and rows[0]["success"] == 1 and "condition" not in rows[0]
     assert rows[0]["slip_after_s"] is None          # a column the trial did not fill is empty
+
+
+def test_row_builder_of_an_unregistered_kind_names_it() -> None:
+    from handlab.analysis.store_io import row_builder
+
+    with pytest.raises(AnalysisError, match=r"analysis\.store_io has no table builder for trial "
+                                            r"kind 'perform-gesture'; known kinds: \['aan-grasp', "
+                                            r"'esf-grasp', .*'track-force-levels'\]\. Register one "
+                                            r"with handlab\.analysis\.store_io\.register_rows\."):
+        row_builder("perform-gesture")
+
+
+def test_a_kind_gets_one_row_builder() -> None:
+    from handlab.analysis.store_io import register_rows, row_builder, row_kinds
+
+    before = row_kinds()
+    with pytest.raises(AnalysisError, match=r"trial kind 'track-force-levels' already has a row "
+                                            r"builder \(_force_level_rows\); register one builder "
+                                            r"per kind"):
+        register_rows(("no-such-kind", "track-force-levels"), lambda r, a, res: [])
+    assert row_kinds() == before                    # nothing registered by the failed call
+    assert row_builder("track-force-levels").__name__ == "_force_level_rows"

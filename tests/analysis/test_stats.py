@@ -17,7 +17,7 @@ from scipy import stats
 from handlab.analysis.apa import anova_sentences, format_f, format_p
 from handlab.analysis.stats import RM_ANOVA_COLUMNS, MissingCellsError, StatsError, paired_tests, rm_anova
 
-REF = Path(__file__).parent / "data" / "stats_reference"
+REF = Path(__file__).resolve().parents[1] / "data" / "stats_reference"
 # case -> (dv, subject, within)
 CASES = {
     "oneway_rm_anova_wide": ("score", "subject", ["time"]),

@@ -21,9 +21,10 @@ import pandas as pd
 import pytest
 
 from handlab.cli import main
-from .short_session import (EXAMPLE_SESSION, LIBRARY_PROTOCOL, replace_once, write_short_session)
+from handlab.protocols import LIBRARY_DIR
+from handlab.sessions import EXAMPLES_DIR
 
-STATS_REF = Path(__file__).resolve().parent / "data" / "stats_reference"
+STATS_REF = Path(__file__).resolve().parents[1] / "data" / "stats_reference"
 ANOVA_KEYS = ["effect", "F", "df1", "df2", "p_unc", "eps_gg", "p_gg", "eps_hf", "p_hf",
               "mauchly_w", "mauchly_chi2", "mauchly_df", "mauchly_p"]
 # columns of the committed R reference compared to 1e-6 relative
@@ -52,10 +53,10 @@ def assert_clean_error(err: str, *parts: str) -> None:
 
 
 @pytest.fixture(scope="module")
-def run_store(tmp_path_factory) -> tuple[Path, Path]:
+def run_store(tmp_path_factory, short_session) -> tuple[Path, Path]:
     """(session script, store) of the short session, run through ``handlab run``."""
     folder = tmp_path_factory.mktemp("cli-run")
-    session, store = write_short_session(folder), folder / "run.sqlite"
+    session, store = short_session.write(folder), folder / "run.sqlite"
     out = io.StringIO()
     with contextlib.redirect_stdout(out):
         status = main(["run", str(session), "--store", str(store), "-q"])
@@ -68,9 +69,11 @@ def run_store(tmp_path_factory) -> tuple[Path, Path]:
 # --- validate ------------------------------------------------------------------------------------
 
 @pytest.mark.parametrize("path, expected", [
-    pytest.param(LIBRARY_PROTOCOL, "ok: protocol 'force-level-tracking' (2 blocks, 7 plan entries "
+    pytest.param(LIBRARY_DIR / "force-level-tracking.toml",
+                 "ok: protocol 'force-level-tracking' (2 blocks, 7 plan entries "
                  "per subject, roles: emg, hand, vibration, screen)", id="protocol"),
-    pytest.param(EXAMPLE_SESSION, "ok: session 'force-tracking-dry-run' runs protocol "
+    pytest.param(EXAMPLES_DIR / "force-tracking-dry-run.toml",
+                 "ok: session 'force-tracking-dry-run' runs protocol "
                  "'force-level-tracking' for 4 subjects: 28 plan entries; roles bound: "
                  "emg=simulated, hand=simulated, vibration=simulated, screen=simulated",
                  id="session"),
@@ -80,20 +83,21 @@ def test_validate_ok(capsys, path, expected):
     assert (status, out, err) == (0, expected + "\n", "")
 
 
-def _protocol_unknown_key(tmp_path: Path) -> Path:
+def _protocol_unknown_key(tmp_path: Path, short_session) -> Path:
     path = tmp_path / "protocol.toml"
-    path.write_text(replace_once(LIBRARY_PROTOCOL.read_text(), "\ngamma = ", "\ngama = "))
+    path.write_text(short_session.replace_once(short_session.library_protocol.read_text(),
+                                               "\ngamma = ", "\ngama = "))
     return path
 
 
-def _session_unknown_key(tmp_path: Path) -> Path:
-    path = write_short_session(tmp_path)
-    path.write_text(replace_once(path.read_text(), "seed = 7", "sed = 7"))
+def _session_unknown_key(tmp_path: Path, short_session) -> Path:
+    path = short_session.write(tmp_path)
+    path.write_text(short_session.replace_once(path.read_text(), "seed = 7", "sed = 7"))
     return path
 
 
 def _write(name: str, content: str):
-    def make(tmp_path: Path) -> Path:
+    def make(tmp_path: Path, short_session) -> Path:
         path = tmp_path / name
         path.write_text(content)
         return path
@@ -108,10 +112,11 @@ def _write(name: str, content: str):
     pytest.param(_write("not-toml.toml", "[protocol\nid = 'x'\n"), ["not valid TOML"],
                  id="not-toml"),
     pytest.param(_write("empty.toml", "\n  \n"), ["the file is empty"], id="empty"),
-    pytest.param(lambda tmp_path: tmp_path / "missing.toml", ["file not found"], id="missing"),
+    pytest.param(lambda tmp_path, short_session: tmp_path / "missing.toml", ["file not found"],
+                 id="missing"),
 ])
-def test_validate_bad_file(capsys, tmp_path, make, parts):
-    path = make(tmp_path)
+def test_validate_bad_file(capsys, tmp_path, short_session, make, parts):
+    path = make(tmp_path, short_session)
     status, out, err = cli(capsys, "validate", path)
     assert status == 2 and out == ""
     assert_clean_error(err, f"handlab: error: {path}: ", *parts)
@@ -281,8 +286,8 @@ def _console_script() -> str:
 
 
 @pytest.mark.parametrize("ok", [True, False], ids=["valid", "unknown-key"])
-def test_console_script_exit_status(tmp_path, ok):
-    path = LIBRARY_PROTOCOL if ok else _protocol_unknown_key(tmp_path)
+def test_console_script_exit_status(tmp_path, short_session, ok):
+    path = short_session.library_protocol if ok else _protocol_unknown_key(tmp_path, short_session)
     res = subprocess.run([_console_script(), "validate", str(path)], capture_output=True,
                          text=True, timeout=120, cwd=tmp_path)
     if ok:

@@ -9,15 +9,13 @@ import pytest
 
 from handlab.cli import main
 
-from .conftest import SHARED_DATA
 
-MYO = SHARED_DATA / "myo-armband-evaluation"
-
-
-def test_evaluate_one_subject_as_json(capsys: pytest.CaptureFixture[str]) -> None:
-    if not MYO.is_dir():
-        pytest.skip(f"Myo armband data set not found at {MYO}; it lives in ../shared/data")
-    status = main(["datasets", "evaluate", "myo-armband", str(MYO), "--decoder", "lda",
+def test_evaluate_one_subject_as_json(shared_data: Path,
+                                      capsys: pytest.CaptureFixture[str]) -> None:
+    myo = shared_data / "myo-armband-evaluation"
+    if not myo.is_dir():
+        pytest.skip(f"Myo armband data set not found at {myo}; it lives in ../shared/data")
+    status = main(["datasets", "evaluate", "myo-armband", str(myo), "--decoder", "lda",
                    "--subjects", "Male0", "--json"])
     out = capsys.readouterr().out
     assert status == 0

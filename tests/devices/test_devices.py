@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -21,8 +22,6 @@ from handlab.protocols.context import TrialContext, TrialFailed
 from handlab.protocols.loader import load_protocol
 from handlab.protocols.loop import tick_loop
 from handlab.protocols.plan import expand_plan
-
-from .conftest import LIBRARY
 
 floats = st.floats(allow_nan=True, allow_infinity=True, width=64)
 
@@ -123,16 +122,16 @@ class _Rig:
         self.safe_calls += 1
 
 
-def _ctx(clock, rig) -> TrialContext:
-    p = load_protocol(LIBRARY / "force-level-tracking.toml").model
+def _ctx(clock, rig, library_dir: Path) -> TrialContext:
+    p = load_protocol(library_dir / "force-level-tracking.toml").model
     entry = expand_plan(p, ["S01"], 0)[1]
     return TrialContext(protocol=p, entry=entry, rig=rig, clock=clock, prompter=None,
                         models=None)
 
 
-def test_watchdog_makes_actuators_safe_when_the_loop_stalls() -> None:
+def test_watchdog_makes_actuators_safe_when_the_loop_stalls(library_dir: Path) -> None:
     rig = _Rig()
-    ctx = _ctx(_LateClock(), rig)
+    ctx = _ctx(_LateClock(), rig, library_dir)
     with pytest.raises(TrialFailed, match=r"watchdog: tick 3 started 150\.0 ms late \(limit 100 ms\)"
                                           r"; actuators made safe"):
         tick_loop(ctx, lambda t: False, max_duration_s=1.0)
@@ -140,9 +139,9 @@ def test_watchdog_makes_actuators_safe_when_the_loop_stalls() -> None:
     assert len(rig.synced) == 2   # nothing ran in the late tick
 
 
-def test_tick_loop_ticks_at_the_control_rate_and_stops_on_request() -> None:
+def test_tick_loop_ticks_at_the_control_rate_and_stops_on_request(library_dir: Path) -> None:
     rig = _Rig()
-    ctx = _ctx(SimulatedClock(10.0), rig)
+    ctx = _ctx(SimulatedClock(10.0), rig, library_dir)
     end, finished = tick_loop(ctx, lambda t: t >= 10.5 - 1e-9, max_duration_s=2.0)
     assert finished and end == pytest.approx(10.5)
     assert np.allclose(np.diff(rig.synced), 0.01)

@@ -14,8 +14,8 @@ from handlab.devices.base import DeviceError, ElectrotactileStimulator, Prosthet
 from handlab.devices.hitdlr import INSTRUCTION_FRAMES, frame_bytes
 from handlab.devices.safety import (ProstheticHandLimits, StimulationCommand, StimulationLimits,
                             VibrationMotorLimits)
+from handlab.models.errors import ModelError
 from handlab.models.esf import GRADES, split_force
-from handlab.models.signal import ModelError
 
 anything = st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.integers(-10**6, 10**6),
                      st.none(), st.text(max_size=3), st.booleans())
@@ -211,21 +211,21 @@ def test_instruction_frames_of_table_5() -> None:
         frame_bytes("open")
 
 
-def test_the_protocol_grade_table_reaches_every_device_that_codes_grades(tmp_path) -> None:
+def test_the_protocol_grade_table_reaches_every_device_that_codes_grades(
+        tmp_path, library_dir, examples_dir) -> None:
     """A protocol with other frequencies than Table 1: the simulated stimulator and vibration
     motors, a real serial stimulator and the simulated subject all use its table."""
     from handlab.devices.serial import SerialStimulator
     from handlab.sessions.rig import SessionRig
     from handlab.sessions.schema import SerialBinding, load_session
-    from tests.conftest import EXAMPLES, LIBRARY
 
-    proto = (LIBRARY / "esf-grasp-sets.toml").read_text()
+    proto = (library_dir / "esf-grasp-sets.toml").read_text()
     for old, new in (("frequency_hz = 80\n", "frequency_hz = 70\n"),
                      ("frequency_hz = 120\n", "frequency_hz = 100\n")):
         assert proto.count(old) == 1
         proto = proto.replace(old, new)
     (tmp_path / "esf.toml").write_text(proto)
-    text = (EXAMPLES / "esf-grasp-dry-run.toml").read_text().replace(
+    text = (examples_dir / "esf-grasp-dry-run.toml").read_text().replace(
         '"../../protocols/library/esf-grasp-sets.toml"', f'"{tmp_path / "esf.toml"}"')
     (tmp_path / "session.toml").write_text(text)
     loaded = load_session(tmp_path / "session.toml")

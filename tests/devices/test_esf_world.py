@@ -4,13 +4,14 @@ library protocol's friction values against Table 4's target grades."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 
 from handlab.devices.sim.esf import (CLOSED_RAD, EsfObject, EsfWorld, band_centres, esf_cohort,
                              holding_closure, holds, normal_force)
 from handlab.models.esf import GRADES, grade_for_force
 from handlab.protocols.loader import load_protocol
-from tests.conftest import LIBRARY
 
 # weight g, friction: m g = weight / 1000 * 9.81
 G1 = EsfObject("G1", "grasp", 200, 0.8, 4, 50.0)     # m g = 1.962 N
@@ -46,8 +47,8 @@ def test_holding_closure_by_hand() -> None:
     assert holding_closure(P1) == pytest.approx(0.7848 / 4.0 * 0.5)         # 0.0981
 
 
-def test_library_frictions_put_the_holding_force_in_the_target_band() -> None:
-    p = load_protocol(LIBRARY / "esf-grasp-sets.toml").model
+def test_library_frictions_put_the_holding_force_in_the_target_band(library_dir: Path) -> None:
+    p = load_protocol(library_dir / "esf-grasp-sets.toml").model
     assert sorted(p.objects) == ["G1", "G2", "G3", "G4", "G5", "G6", "G7", "H1", "H2", "P1"]
     for name, o in p.objects.items():
         obj = EsfObject(name, o.grasp_type, o.weight_g, o.friction, o.target_grade,

@@ -17,8 +17,6 @@ from handlab.devices.smart_glove import parse_line
 from handlab.protocols.errors import ProtocolError
 from handlab.protocols.loader import load_protocol
 
-from .conftest import LIBRARY
-
 SEED = 20220801
 
 
@@ -167,16 +165,16 @@ def test_relaxed_curl_is_a_trait_with_a_wide_spread() -> None:
     assert means["bent"].std() > 30                                 # holds differ widely
 
 
-def _edited(tmp_path: Path, old: str, new: str) -> Path:
-    text = (LIBRARY / "gesture-elm.toml").read_text()
+def _edited(tmp_path: Path, library_dir: Path, old: str, new: str) -> Path:
+    text = (library_dir / "gesture-elm.toml").read_text()
     assert text.count(old) == 1, old
     path = tmp_path / "p.toml"
     path.write_text(text.replace(old, new))
     return path
 
 
-def test_library_protocol_loads() -> None:
-    p = load_protocol(LIBRARY / "gesture-elm.toml").model
+def test_library_protocol_loads(library_dir: Path) -> None:
+    p = load_protocol(library_dir / "gesture-elm.toml").model
     assert p.gesture.gestures == ["relaxed", "fist", "pinch"]
     assert p.roles["glove"].kind == "smart-glove" and p.roles["gripper"].kind == "gripper"
     rec = next(b for b in p.blocks if b.id == "recognition")
@@ -198,13 +196,14 @@ def test_library_protocol_loads() -> None:
     ('rate_hz = 50                         #', 'rate_hz = 0 #', r"roles\.glove\.rate_hz: expected a value greater than 0"),
     ('flex_adc_bits = 12', 'flex_adc_bits = 16', r"roles\.glove\.flex_adc_bits"),
 ])
-def test_protocol_errors_name_the_key(tmp_path: Path, old: str, new: str, match: str) -> None:
+def test_protocol_errors_name_the_key(tmp_path: Path, library_dir: Path, old: str, new: str,
+                                      match: str) -> None:
     with pytest.raises(ProtocolError, match=match):
-        load_protocol(_edited(tmp_path, old, new))
+        load_protocol(_edited(tmp_path, library_dir, old, new))
 
 
-def test_gesture_trials_need_the_gesture_section(tmp_path: Path) -> None:
-    text = (LIBRARY / "gesture-elm.toml").read_text()
+def test_gesture_trials_need_the_gesture_section(tmp_path: Path, library_dir: Path) -> None:
+    text = (library_dir / "gesture-elm.toml").read_text()
     start, end = text.index("[gesture]"), text.index("[[blocks]]")
     path = tmp_path / "p.toml"
     path.write_text(text[:start] + text[end:])
@@ -214,13 +213,12 @@ def test_gesture_trials_need_the_gesture_section(tmp_path: Path) -> None:
 
 
 @pytest.mark.parametrize("safe", ["hold", "open"])
-def test_rig_builds_the_simulated_glove_world(tmp_path: Path, safe: str) -> None:
+def test_rig_builds_the_simulated_glove_world(tmp_path: Path, examples_dir: Path,
+                                              safe: str) -> None:
     from handlab.sessions.rig import SessionRig
     from handlab.sessions.schema import load_session
 
-    from .conftest import EXAMPLES
-
-    text = (EXAMPLES / "gesture-elm-dry-run.toml").read_text()
+    text = (examples_dir / "gesture-elm-dry-run.toml").read_text()
     text = text.replace('"../../protocols/library/gesture-elm.toml"', '"library:gesture-elm"')
     text = text.replace('safe = "hold"', f'safe = "{safe}"')
     path = tmp_path / "s.toml"

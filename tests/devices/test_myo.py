@@ -29,9 +29,8 @@ from handlab.devices.myo import (BATTERY_LEVEL_CHAR, CLASSIFIER_EVENT_CHAR, COMM
 from handlab.devices.myo_ble import MyoArmband, scan
 from handlab.devices.safety import VibrationLimits
 
-from .conftest import ROOT
-from .fakes import FakeAir, FakeMyo
-from .fakes.fake_myo import emg_index, imu_index
+from ..fakes import FakeAir, FakeMyo
+from ..fakes.fake_myo import emg_index, imu_index
 
 ADDRESS = "D4:0A:1E:00:00:01"
 
@@ -679,12 +678,12 @@ def test_without_bleak_the_driver_says_what_to_install(monkeypatch: pytest.Monke
         asyncio.run(scan(0.1))
 
 
-def test_devices_import_without_bleak() -> None:
+def test_devices_import_without_bleak(repo_root: Path) -> None:
     code = ("import sys; sys.modules['bleak'] = None\n"
             "import handlab.devices, handlab.devices.myo, handlab.devices.myo_ble\n"
             "print(handlab.devices.myo.set_mode_command().hex())")
-    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True,
-                         timeout=60)
+    out = subprocess.run([sys.executable, "-c", code], cwd=repo_root, capture_output=True,
+                         text=True, timeout=60)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "0103030100"
 

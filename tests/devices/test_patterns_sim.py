@@ -11,8 +11,6 @@ from handlab.protocols.loader import load_protocol
 from handlab.sessions.rig import SessionRig
 from handlab.sessions.schema import SimulatedBinding
 
-from .conftest import LIBRARY
-
 IDS = ["sim-01", "sim-02", "amp-01", "sim-03"]
 
 
@@ -97,11 +95,11 @@ def test_amputee_thumb_bending_and_index_extension_share_information():
     assert cos_h < 0.5 < 0.9 < cos_a
 
 
-def test_the_rig_builds_the_pattern_world_for_the_study():
-    proto = load_protocol(LIBRARY / "motion-patterns-svm.toml").model
+def test_the_rig_builds_the_pattern_world_for_the_study(library_dir):
+    proto = load_protocol(library_dir / "motion-patterns-svm.toml").model
     bindings = {r: SimulatedBinding(driver="simulated") for r in proto.roles}
     rig = SessionRig(proto, bindings, seed=3)
-    assert rig.motion_patterns
+    assert rig.world.name == "motion-patterns"
     profiles = rig.cohort(["sim-01", "amp-01"], 3)
     assert [p.group for p in profiles] == ["trained", "amputee"]
     rig.start_attempt(profiles[0], 0, 0, 10.0)

@@ -20,10 +20,9 @@ from handlab.devices.serial.emulators import EMULATORS
 from handlab.devices.serial.lineproto import LineAssembler, format_line, parse_line
 from handlab.devices.smart_glove import parse_line as parse_glove_line
 
-from .conftest import ROOT
-
-FIRMWARE = ROOT / "devices" / "firmware"
-SHIM = ROOT / "tests" / "fakes" / "arduino"
+TESTS = Path(__file__).resolve().parents[1]
+FIRMWARE = TESTS.parent / "devices" / "firmware"
+SHIM = TESTS / "fakes" / "arduino"
 SKETCHES = {"soft-glove": "soft_glove", "smart-glove": "smart_glove", "stimulator": "stimulator",
             "vibro-motor": "vibro_motor", "hand": "hand"}
 DRIVER_OF = {"soft-glove": "soft-glove", "smart-glove": "smart-glove",
@@ -231,7 +230,10 @@ def test_smart_glove_firmware_prints_the_smart_glove_line_format(board: Callable
                     samples.append(parse_glove_line(line))
         assert comments == [b"# handlab smart-glove 1 rate_hz=50\r"]
         assert [(s.index, s.middle, s.fsr) for s in samples] == [(812, 790, 17)] * len(samples)
-        assert [s.seq for s in samples] == list(range(samples[0].seq, samples[0].seq + 5))
+        # one read may bring more than the five samples waited for: all of them consecutive
+        assert len(samples) >= 5
+        assert [s.seq for s in samples] == list(range(samples[0].seq,
+                                                      samples[0].seq + len(samples)))
     finally:
         talk.ser.close()
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 from hypothesis import given, settings
@@ -13,8 +14,6 @@ from handlab.devices.base import DeviceError
 from handlab.devices.serial.lineproto import (MAX_LINE_BYTES, LineAssembler, LineProtocolError, checksum,
                                       format_field, format_line, parse_line)
 
-from .conftest import ROOT
-
 
 def test_checksum_is_the_nmea_0183_xor() -> None:
     # The NMEA 0183 GLL example sentence "$GPGLL,4916.45,N,12311.12,W,225444,A,*1D"
@@ -23,9 +22,9 @@ def test_checksum_is_the_nmea_0183_xor() -> None:
     assert checksum(b"GPGLL,4916.45,N,12311.12,W,225444,A,") == 0x1D
 
 
-def test_ping_example_of_the_protocol_document() -> None:
+def test_ping_example_of_the_protocol_document(repo_root: Path) -> None:
     assert format_line("PING", 1) == b"PING 1*01\n"          # P^I^N^G^' '^'1' = 0x01
-    assert "`PING 1*01`" in (ROOT / "devices" / "serial" / "PROTOCOLS.md").read_text()
+    assert "`PING 1*01`" in (repo_root / "devices" / "serial" / "PROTOCOLS.md").read_text()
 
 
 @pytest.mark.parametrize("value, text", [
@@ -98,13 +97,13 @@ def test_assembler_drops_an_overlong_line_and_keeps_the_next() -> None:
     assert list(asm.feed(b"\n")) == []
 
 
-def test_devices_serial_imports_without_pyserial() -> None:
+def test_devices_serial_imports_without_pyserial(repo_root: Path) -> None:
     code = ("import sys; sys.modules['serial'] = None\n"
-            "import devices.serial as s\n"
-            "from devices.base import DeviceError\n"
+            "import handlab.devices.serial as s\n"
+            "from handlab.devices.base import DeviceError\n"
             "g = s.SerialSoftGlove('/dev/ttyNONE0')\n"
             "try:\n    g.open()\nexcept DeviceError as e:\n    print(e)\n")
-    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True,
-                         timeout=60)
+    out = subprocess.run([sys.executable, "-c", code], cwd=repo_root, capture_output=True,
+                         text=True, timeout=60)
     assert out.returncode == 0, out.stderr
     assert out.stdout.startswith("glove: opening '/dev/ttyNONE0' needs the 'pyserial' package")

@@ -10,8 +10,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from handlab.devices.safety import StimulationLimits
+from handlab.models.errors import ModelError
 from handlab.models.esf import GRADES, grade, grade_for_force
-from handlab.models.signal import ModelError
 
 anything = st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.integers(-10**6, 10**6))
 

@@ -9,16 +9,14 @@ import pytest
 
 from handlab.cli import main
 
-from .conftest import EXAMPLES
-
 pytestmark = pytest.mark.slow
 
 
 @pytest.fixture(scope="module")
-def aan_run(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+def aan_run(tmp_path_factory: pytest.TempPathFactory, examples_dir: Path) -> dict[str, Path]:
     root = tmp_path_factory.mktemp("aan")
     store = root / "aan.sqlite"
-    assert main(["run", str(EXAMPLES / "aan-grasp-dry-run.toml"), "--store", str(store), "-q",
+    assert main(["run", str(examples_dir / "aan-grasp-dry-run.toml"), "--store", str(store), "-q",
                  "--report", str(root / "report")]) == 0
     assert main(["export", str(store), "--format", "csv", "--out", str(root / "export")]) == 0
     return {"store": store, "export": root / "export", "report": root / "report"}

@@ -13,27 +13,25 @@ from handlab.analysis.store_io import trials_table
 from handlab.cli import main
 from handlab.sessions.store import StoreReader
 
-from .conftest import EXAMPLES
-
 pytestmark = pytest.mark.slow
 
 
-def _run(root: Path, name: str) -> dict[str, Path]:
+def _run(root: Path, examples_dir: Path, name: str) -> dict[str, Path]:
     store = root / f"{name}.sqlite"
-    assert main(["run", str(EXAMPLES / f"{name}-dry-run.toml"), "--store", str(store), "-q",
+    assert main(["run", str(examples_dir / f"{name}-dry-run.toml"), "--store", str(store), "-q",
                  "--report", str(root / f"{name}-report")]) == 0
     assert main(["export", str(store), "--format", "csv", "--out", str(root / name)]) == 0
     return {"store": store, "export": root / name, "report": root / f"{name}-report"}
 
 
 @pytest.fixture(scope="module")
-def target_run(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
-    return _run(tmp_path_factory.mktemp("ta"), "target-acquisition")
+def target_run(tmp_path_factory: pytest.TempPathFactory, examples_dir: Path) -> dict[str, Path]:
+    return _run(tmp_path_factory.mktemp("ta"), examples_dir, "target-acquisition")
 
 
 @pytest.fixture(scope="module")
-def balance_run(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
-    return _run(tmp_path_factory.mktemp("balance"), "balance")
+def balance_run(tmp_path_factory: pytest.TempPathFactory, examples_dir: Path) -> dict[str, Path]:
+    return _run(tmp_path_factory.mktemp("balance"), examples_dir, "balance")
 
 
 def _rows(run: dict[str, Path]) -> list[dict[str, str]]:

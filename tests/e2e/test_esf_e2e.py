@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import csv
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -17,16 +18,14 @@ from handlab.sessions.schema import load_session
 from handlab.sessions.store import StoreReader
 from handlab.cli import main
 
-from .conftest import EXAMPLES
-
 pytestmark = pytest.mark.slow
 REPS = 3
 
 
 @pytest.fixture(scope="module")
-def esf_run(tmp_path_factory: pytest.TempPathFactory) -> dict:
+def esf_run(tmp_path_factory: pytest.TempPathFactory, examples_dir: Path) -> dict:
     root = tmp_path_factory.mktemp("esf")
-    text = (EXAMPLES / "esf-grasp-dry-run.toml").read_text()
+    text = (examples_dir / "esf-grasp-dry-run.toml").read_text()
     old = "repetitions = { nesf = 10, wesf = 10, wvm = 10 }"
     assert text.count(old) == 1
     text = text.replace(old, f"repetitions = {{ nesf = {REPS}, wesf = {REPS}, wvm = {REPS} }}")

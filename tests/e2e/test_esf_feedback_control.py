@@ -17,8 +17,6 @@ from handlab.sessions.prompts import AutoPrompter
 from handlab.sessions.runner import run_session
 from handlab.sessions.store import StoreReader
 
-from .conftest import EXAMPLES, LIBRARY
-
 pytestmark = pytest.mark.slow
 REPS = 4
 KEY = ["subject", "object", "repetition"]
@@ -29,15 +27,16 @@ def _replace_once(text: str, old: str, new: str) -> str:
     return text.replace(old, new)
 
 
-def _run(root: Path, name: str, first_condition: str) -> tuple[list[dict], dict]:
+def _run(root: Path, library_dir: Path, examples_dir: Path, name: str,
+         first_condition: str) -> tuple[list[dict], dict]:
     """Run the study with its first block under ``first_condition``; the first block's rows
     by (subject, object, repetition), and the rig."""
     folder = root / name
     folder.mkdir()
-    proto = _replace_once((LIBRARY / "esf-grasp-sets.toml").read_text(),
+    proto = _replace_once((library_dir / "esf-grasp-sets.toml").read_text(),
                           'condition = ["NESF"]', f'condition = ["{first_condition}"]')
     (folder / "protocol.toml").write_text(proto)
-    text = (EXAMPLES / "esf-grasp-dry-run.toml").read_text()
+    text = (examples_dir / "esf-grasp-dry-run.toml").read_text()
     text = _replace_once(text, "repetitions = { nesf = 10, wesf = 10, wvm = 10 }",
                          f"repetitions = {{ nesf = {REPS}, wesf = 1, wvm = 1 }}")
     text = _replace_once(text, '"../../protocols/library/esf-grasp-sets.toml"',
@@ -81,15 +80,17 @@ def _silence(monkeypatch: pytest.MonkeyPatch) -> dict:
 
 
 @pytest.fixture(scope="module")
-def runs(tmp_path_factory: pytest.TempPathFactory) -> dict:
+def runs(tmp_path_factory: pytest.TempPathFactory, library_dir: Path, examples_dir: Path) -> dict:
     root = tmp_path_factory.mktemp("esf-control")
-    out = {"NESF": _run(root, "nesf", "NESF")[0], "WESF": _run(root, "wesf", "WESF")[0]}
+    dirs = (library_dir, examples_dir)
+    out = {"NESF": _run(root, *dirs, "nesf", "NESF")[0],
+           "WESF": _run(root, *dirs, "wesf", "WESF")[0]}
     mp = pytest.MonkeyPatch()
     try:
         sent = _silence(mp)
-        out["WESF-silent"] = _run(root, "wesf-silent", "WESF")[0]
+        out["WESF-silent"] = _run(root, *dirs, "wesf-silent", "WESF")[0]
         out["stim_sent"] = list(sent["stim"])
-        out["WVM-silent"] = _run(root, "wvm-silent", "WVM")[0]
+        out["WVM-silent"] = _run(root, *dirs, "wvm-silent", "WVM")[0]
         out["vib_sent"] = list(sent["vib"])
     finally:
         mp.undo()

@@ -15,16 +15,14 @@ import pytest
 
 from handlab.cli import main
 
-from .conftest import EXAMPLES
-
 pytestmark = pytest.mark.slow
 
 
 @pytest.fixture(scope="module")
-def dry_run(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+def dry_run(tmp_path_factory: pytest.TempPathFactory, examples_dir: Path) -> dict[str, Path]:
     root = tmp_path_factory.mktemp("dry-run")
     store = root / "store.sqlite"
-    assert main(["run", str(EXAMPLES / "force-tracking-dry-run.toml"), "--store", str(store),
+    assert main(["run", str(examples_dir / "force-tracking-dry-run.toml"), "--store", str(store),
                  "-q"]) == 0
     assert main(["export", str(store), "--format", "csv", "--out", str(root / "export")]) == 0
     assert main(["report", str(store), "--out", str(root / "report")]) == 0

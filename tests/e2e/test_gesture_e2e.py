@@ -13,18 +13,17 @@ import pytest
 from handlab.cli import main
 from handlab.sessions.store import StoreReader
 
-from .conftest import EXAMPLES, LIBRARY
-
 pytestmark = pytest.mark.slow
 
 REPS = 20          # the library protocol has 50 per gesture; 20 keep the run short
 
 
-def _session(folder: Path, protocol_text: str, ids: str = '"sim-01", "sim-02", "sim-03"') -> Path:
+def _session(folder: Path, examples_dir: Path, protocol_text: str,
+             ids: str = '"sim-01", "sim-02", "sim-03"') -> Path:
     folder.mkdir(parents=True, exist_ok=True)
     proto = folder / "gesture-short.toml"
     proto.write_text(protocol_text)
-    text = (EXAMPLES / "gesture-elm-dry-run.toml").read_text()
+    text = (examples_dir / "gesture-elm-dry-run.toml").read_text()
     text = text.replace('"../../protocols/library/gesture-elm.toml"', f'"{proto}"')
     text = re.sub(r"ids = \[.*\]", f"ids = [{ids}]", text)
     path = folder / "session.toml"
@@ -32,16 +31,17 @@ def _session(folder: Path, protocol_text: str, ids: str = '"sim-01", "sim-02", "
     return path
 
 
-def _short_protocol() -> str:
-    text = (LIBRARY / "gesture-elm.toml").read_text()
+def _short_protocol(library_dir: Path) -> str:
+    text = (library_dir / "gesture-elm.toml").read_text()
     assert text.count("repetitions = 50") == 1
     return text.replace("repetitions = 50", f"repetitions = {REPS}")
 
 
 @pytest.fixture(scope="module")
-def run(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+def run(tmp_path_factory: pytest.TempPathFactory, library_dir: Path,
+        examples_dir: Path) -> dict[str, Path]:
     root = tmp_path_factory.mktemp("gesture")
-    session = _session(root, _short_protocol())
+    session = _session(root, examples_dir, _short_protocol(library_dir))
     store = root / "g.sqlite"
     assert main(["run", str(session), "--store", str(store), "-q",
                  "--report", str(root / "report")]) == 0
@@ -160,13 +160,14 @@ def test_report_has_table_one_and_the_confusion_matrix(run: dict[str, Path]) -> 
     assert (run["report"] / "figures" / "confusion_matrix.png").stat().st_size > 5000
 
 
-def test_handover_releases_on_a_recognised_pinch(tmp_path: Path) -> None:
-    text = (LIBRARY / "gesture-elm.toml").read_text().replace("repetitions = 5 ",
+def test_handover_releases_on_a_recognised_pinch(tmp_path: Path, library_dir: Path,
+                                                 examples_dir: Path) -> None:
+    text = (library_dir / "gesture-elm.toml").read_text().replace("repetitions = 5 ",
                                                               "repetitions = 2 ")
     start = text.index('id = "recognition"')
     block = ('id = "handover"\nrepetitions = 3\n[[blocks.trials]]\nkind = "gesture"\n'
              'gesture = "pinch"\nhandover = true\n\n[analysis]\nmetrics = []\n')
-    session = _session(tmp_path, text[:start] + block, ids='"sim-01"')
+    session = _session(tmp_path, examples_dir, text[:start] + block, ids='"sim-01"')
     store = tmp_path / "h.sqlite"
     assert main(["run", str(session), "--store", str(store), "-q"]) == 0
     with StoreReader(store) as reader:
@@ -184,18 +185,19 @@ def test_handover_releases_on_a_recognised_pinch(tmp_path: Path) -> None:
                 assert cmds == [("close", "sent")]
 
 
-def test_report_keeps_sessions_with_the_same_subject_ids_apart(tmp_path: Path) -> None:
-    from handlab.analysis.report_gesture import write_gesture_report
+def test_report_keeps_sessions_with_the_same_subject_ids_apart(tmp_path: Path, library_dir: Path,
+                                                               examples_dir: Path) -> None:
+    from handlab.analysis.report import write_report
 
-    text = (LIBRARY / "gesture-elm.toml").read_text().replace(
+    text = (library_dir / "gesture-elm.toml").read_text().replace(
         "repetitions = 10 ", "repetitions = 3 ").replace("repetitions = 50", "repetitions = 2")
     store = tmp_path / "two.sqlite"
     for name in ("run-a", "run-b"):
-        session = _session(tmp_path / name, text, ids='"sim-01", "sim-02"')
+        session = _session(tmp_path / name, examples_dir, text, ids='"sim-01", "sim-02"')
         session.write_text(session.read_text().replace('id = "gesture-elm-dry-run"',
                                                        f'id = "{name}"'))
         assert main(["run", str(session), "--store", str(store), "-q"]) == 0
-    write_gesture_report(store, tmp_path / "report")
+    write_report(store, tmp_path / "report")
     md = (tmp_path / "report" / "report.md").read_text()
     for k, subject in enumerate(("run-a/sim-01", "run-a/sim-02", "run-b/sim-01",
                                  "run-b/sim-02")):
@@ -205,10 +207,11 @@ def test_report_keeps_sessions_with_the_same_subject_ids_apart(tmp_path: Path) -
     assert re.search(r"\| all users \| (\d+\.\d\d % \| ){4}24 \|", md)
 
 
-def test_calibration_refuses_a_split_that_leaves_nothing_to_train(tmp_path: Path) -> None:
-    text = (LIBRARY / "gesture-elm.toml").read_text().replace(
+def test_calibration_refuses_a_split_that_leaves_nothing_to_train(
+        tmp_path: Path, library_dir: Path, examples_dir: Path) -> None:
+    text = (library_dir / "gesture-elm.toml").read_text().replace(
         "repetitions = 10 ", "repetitions = 1 ").replace("repetitions = 50", "repetitions = 1")
-    session = _session(tmp_path, text, ids='"sim-01"')
+    session = _session(tmp_path, examples_dir, text, ids='"sim-01"')
     store = tmp_path / "bad.sqlite"
     main(["run", str(session), "--store", str(store), "-q"])
     with StoreReader(store) as reader:

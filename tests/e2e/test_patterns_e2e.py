@@ -16,8 +16,6 @@ from handlab.sessions.runner import run_session
 from handlab.sessions.schema import load_session
 from handlab.sessions.store import Store, StoreReader
 
-from .conftest import EXAMPLES, LIBRARY
-
 SESSION = """
 [session]
 id = "patterns-e2e"
@@ -39,11 +37,12 @@ repetitions = {{ assembly-1 = 2 }}
 
 
 @pytest.fixture(scope="module")
-def run(tmp_path_factory):
+def run(tmp_path_factory, library_dir):
     folder = tmp_path_factory.mktemp("patterns")
-    text = (LIBRARY / "motion-patterns-svm.toml").read_text()
+    text = (library_dir / "motion-patterns-svm.toml").read_text()
     cut = text.index("[[blocks]]                     # with the half hour")
-    (folder / "protocol.toml").write_text(text[:cut])          # the first assembly only
+    analysis = text[text.index("\n[analysis]\n"):]
+    (folder / "protocol.toml").write_text(text[:cut] + analysis)   # the first assembly only
     script = folder / "session.toml"
     script.write_text(SESSION.format(protocol=folder / "protocol.toml"))
     store = folder / "store.sqlite"
@@ -133,11 +132,11 @@ def test_models_are_saved_with_the_session(run):
     assert all(x.shape == (500, 6) for g in groups for x in g["recordings"].values())
 
 
-def test_the_library_protocol_has_the_papers_schedule():
-    proto = load_session(EXAMPLES / "motion-patterns-svm-dry-run.toml").protocol
+def test_the_library_protocol_has_the_papers_schedule(library_dir, examples_dir):
+    proto = load_session(examples_dir / "motion-patterns-svm-dry-run.toml").protocol
     from handlab.protocols.loader import load_protocol
 
-    full = load_protocol(LIBRARY / "motion-patterns-svm.toml").model
+    full = load_protocol(library_dir / "motion-patterns-svm.toml").model
     assemblies = [b for b in full.blocks if b.id.startswith("assembly")]
     assert [b.repetitions for b in assemblies] == [4, 4, 3, 3]
     assert all(b.rest_after_s == 1800 for b in assemblies)
@@ -174,12 +173,12 @@ def test_report_and_export(run):
     assert files[0].name == "trials.csv" and "success_ratio" in trials_csv.splitlines()[0]
 
 
-def test_the_example_dry_run_has_five_sessions():
-    loaded = load_session(EXAMPLES / "motion-patterns-svm-dry-run.toml")
+def test_the_example_dry_run_has_five_sessions(examples_dir):
+    loaded = load_session(examples_dir / "motion-patterns-svm-dry-run.toml")
     plan = expand_plan(loaded.protocol.model, list(loaded.model.subjects.ids), 0)
     svm = [e for e in plan if e.kind == "motion-pattern-svm" and e.subject == "sim-01"]
     assert len(svm) == 5
-    full = load_session(EXAMPLES / "motion-patterns-svm-dry-run.toml").protocol.model
+    full = load_session(examples_dir / "motion-patterns-svm-dry-run.toml").protocol.model
     assert [b.repetitions for b in full.blocks if b.id.startswith("assembly")] == [2, 1, 1, 1]
 
 
@@ -188,7 +187,7 @@ def test_table6_session_is_the_asked_one_or_the_last():
     from pydantic import ValidationError
 
     from handlab.analysis.report_patterns import table6_session
-    from handlab.protocols.schema import MotionPatternSvmTrial
+    from handlab.protocols.kinds.patterns import MotionPatternSvmTrial
 
     rows = pd.DataFrame({"subject": ["a"] * 3 + ["b"] * 2, "session_index": [1, 2, 6, 1, 2],
                          "row": "(I)", "pattern": 2, "success_ratio": 1.0})

@@ -13,7 +13,7 @@ from hypothesis import strategies as st
 
 import handlab.models.assist
 from handlab.models.assist import GRASPS, AssistCommand, AssistController, split_assist
-from handlab.models.signal import ModelError
+from handlab.models.errors import ModelError
 
 # --------------------------------------------------------------------------- hand-computed
 

@@ -20,8 +20,8 @@ from handlab.models.control import (
     dead_zone,
     default_postural_synergies,
 )
+from handlab.models.errors import ModelError
 from handlab.models.feedback import DutyCycleModulator, error_sign, vibrotactile_nu
-from handlab.models.signal import ModelError
 
 # --------------------------------------------------------------------------- dead zone
 
@@ -221,7 +221,7 @@ def test_custom_synergy_and_active_fingers():
         ({"dead_zone": 0.1}, "dead_zone must be a pair (s1, s2), got 0.1"),
         ({"active_fingers": ("thumb", "midle")},
          "active_fingers contains 'midle', which is not one of the fingers "
-         "['thumb', 'index', 'middle', 'ring', 'little']; did you mean 'middle'?"),
+         "['thumb', 'index', 'middle', 'ring', 'little']. Did you mean 'middle'?"),
         ({"active_fingers": ("thumb", "thumb")}, "active_fingers must not repeat a finger, got ['thumb', 'thumb']"),
         ({"fingers": "thumb"}, "fingers must be a sequence of finger names, got 'thumb'"),
         ({"synergies": (np.ones((14, 3)), np.zeros(3), np.ones(3))},

@@ -16,7 +16,7 @@ from sklearn.utils.estimator_checks import parametrize_with_checks
 
 import handlab.models.elm
 from handlab.models.elm import ELMClassifier
-from handlab.models.signal import ModelError
+from handlab.models.errors import ModelError
 
 
 @pytest.fixture

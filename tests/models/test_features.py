@@ -14,6 +14,7 @@ from sklearn.base import clone
 from sklearn.exceptions import NotFittedError
 
 import handlab.models.features
+from handlab.models.errors import ModelError
 from handlab.models.features import (
     DEFAULT_FEATURES,
     FEATURES,
@@ -30,7 +31,6 @@ from handlab.models.features import (
     window_features,
     zero_crossings,
 )
-from handlab.models.signal import ModelError
 
 # One window of 6 samples, two channels. Channel 0 by hand:
 #   x = 3, -1, -2, 4, 4, -0.5
@@ -185,8 +185,8 @@ def test_window_features_ar_blocks():
 
 @pytest.mark.parametrize("call, match", [
     (lambda: window_features(WIN, ("mav", "wll")),
-     (r"unknown feature 'wll' in features; allowed: mav, rms, wl, zc, ssc, var, ar; "
-      r"did you mean 'wl'\?")),
+     (r"unknown feature 'wll' in features; allowed: mav, rms, wl, zc, ssc, var, ar\. "
+      r"Did you mean 'wl'\?")),
     (lambda: window_features(WIN, "mav"), r"features must be a sequence of feature names"),
     (lambda: window_features(WIN, ()), r"features must name at least one of"),
     (lambda: window_features(WIN, ("mav", "mav")), r"features lists 'mav' more than once"),
@@ -248,7 +248,7 @@ def test_transformer_int16_input(emg):
     ({"window": 4, "features": ("ar",), "ar_order": 4},
      r"window must be >= 5 samples for features \('ar',\) with ar_order=4, got 4"),
     ({"step": 0}, r"step must be an integer >= 1, got 0"),
-    ({"features": ("mav", "rsm")}, r"unknown feature 'rsm'.*did you mean 'rms'\?"),
+    ({"features": ("mav", "rsm")}, r"unknown feature 'rsm'.*\. Did you mean 'rms'\?"),
     ({"threshold": float("inf")}, r"threshold must be a finite number >= 0, got inf"),
     ({"ar_order": 0, "features": ("ar",)}, r"ar_order must be an integer >= 1, got 0"),
 ])

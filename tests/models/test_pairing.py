@@ -10,8 +10,9 @@ import numpy as np
 import pytest
 
 import handlab.models.pairing
+from handlab.models.errors import ModelError
 from handlab.models.pairing import pair_emg_fsr
-from handlab.models.signal import ModelError, StreamingRMS, rms_offline
+from handlab.models.signal import StreamingRMS, rms_offline
 
 EMG_HZ = 200.0  # Myo
 FSR_HZ = 2.0  # glove control box

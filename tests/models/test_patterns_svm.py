@@ -11,7 +11,7 @@ from sklearn.model_selection import GridSearchCV, LeaveOneGroupOut
 from handlab.models.patterns import (FIT_MAX_SAMPLES, SEARCH_MAX_SAMPLES, SVM_C_EXPONENTS,
                              SVM_GAMMA_EXPONENTS, PatternError, _cv_scores, _subsample,
                              fit_pattern_svm, make_svm, success_ratios)
-from handlab.protocols.schema import MotionPatternCalibrationTrial, MotionPatternSvmTrial
+from handlab.protocols.kinds.patterns import MotionPatternCalibrationTrial, MotionPatternSvmTrial
 
 
 @pytest.fixture
@@ -194,10 +194,8 @@ def test_specs_refuse_training_on_the_proof_group_and_repeated_patterns():
     assert spec.patterns == [1, 2, 7, 9, 10, 15, 19, 24, 26, 27] and spec.record_s == 5.0
 
 
-def _protocol_with(trials: str) -> str:
-    from tests.conftest import LIBRARY
-
-    text = (LIBRARY / "motion-patterns-svm.toml").read_text()
+def _protocol_with(library_dir, trials: str) -> str:
+    text = (library_dir / "motion-patterns-svm.toml").read_text()
     head = text[:text.index("[[blocks]]")]
     return head + f'[[blocks]]\nid = "one"\ntrials = [\n{trials}\n]\n'
 
@@ -214,21 +212,21 @@ def _protocol_with(trials: str) -> str:
     ('{ kind = "motion-pattern-svm", train_groups = [1, 2], proof_group = 2 }',
      r"proof_group 2 is also a training group \[1, 2\]"),
 ])
-def test_protocol_errors_name_the_key(tmp_path, trials, match):
+def test_protocol_errors_name_the_key(tmp_path, library_dir, trials, match):
     from handlab.protocols.errors import ProtocolError
     from handlab.protocols.loader import load_protocol
 
     path = tmp_path / "p.toml"
-    path.write_text(_protocol_with(trials))
+    path.write_text(_protocol_with(library_dir, trials))
     with pytest.raises(ProtocolError, match=match):
         load_protocol(path)
 
 
-def test_protocol_needs_a_display(tmp_path):
+def test_protocol_needs_a_display(tmp_path, library_dir):
     from handlab.protocols.errors import ProtocolError
     from handlab.protocols.loader import load_protocol
 
-    text = _protocol_with('{ kind = "motion-pattern-calibration", group = 1 }')
+    text = _protocol_with(library_dir, '{ kind = "motion-pattern-calibration", group = 1 }')
     text = text.replace('[roles.screen]                 # shows the pattern to perform and the '
                         'go cue\nkind = "display"\nshows = ["pattern", "instruction"]\n', "")
     path = tmp_path / "p.toml"

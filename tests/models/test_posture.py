@@ -12,8 +12,8 @@ from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
 import handlab.models.posture
+from handlab.models.errors import ModelError
 from handlab.models.posture import FORMS, PostureCompensator, forearm_angle, forearm_angle_one
-from handlab.models.signal import ModelError
 
 
 def _about(axis: str, angle_rad: float) -> list[float]:
@@ -229,10 +229,10 @@ def test_fit_errors(vertical, horizontal, match):
 
 
 def test_unknown_form_is_named_with_a_suggestion():
-    with pytest.raises(ModelError, match=r"form must be one of 'offset', 'printed', got 'ofset'; "
-                                         r"did you mean 'offset'\?"):
+    with pytest.raises(ModelError, match=r"form must be one of 'offset', 'printed', got 'ofset'\. "
+                                         r"Did you mean 'offset'\?"):
         PostureCompensator(form="ofset").fit(VERTICAL, HORIZONTAL)
-    with pytest.raises(ModelError, match=r"got 3$"):
+    with pytest.raises(ModelError, match=r"got 3\.$"):
         PostureCompensator(form=3).fit(VERTICAL, HORIZONTAL)
 
 

@@ -12,8 +12,8 @@ from sklearn.exceptions import ConvergenceWarning, NotFittedError
 from sklearn.utils.estimator_checks import parametrize_with_checks
 
 import handlab.models.rbf
+from handlab.models.errors import ModelError
 from handlab.models.rbf import RBFNetworkRegressor, _initial_widths, _loss_and_grad, make_bp_network
-from handlab.models.signal import ModelError
 
 SEED = 20240613
 
@@ -293,7 +293,7 @@ def test_bp_network_keywords(smooth_data):
     bp = make_bp_network(random_state=1, alpha=0.01, max_iter=50)
     assert bp.named_steps["mlp"].alpha == 0.01 and bp.named_steps["mlp"].max_iter == 50
     with pytest.raises(ModelError, match=r"make_bp_network: unknown MLPRegressor parameter "
-                                         r"'hiden_layer_sizes'; did you mean "
+                                         r"'hiden_layer_sizes'\. Did you mean "
                                          r"'hidden_layer_sizes'\?"):
         make_bp_network(hiden_layer_sizes=(20, 20))
 

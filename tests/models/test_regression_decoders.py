@@ -12,6 +12,7 @@ from sklearn.exceptions import NotFittedError
 from sklearn.utils.estimator_checks import check_estimator, parametrize_with_checks
 
 import handlab.models.regression
+from handlab.models.errors import ModelError
 from handlab.models.regression import (
     NMFLRDecoder,
     SupervisedNMFDecoder,
@@ -19,7 +20,6 @@ from handlab.models.regression import (
     mixing_matrix,
     movement_labels,
 )
-from handlab.models.signal import ModelError
 
 DECODERS = (SupervisedNMFDecoder, NMFLRDecoder)
 

@@ -11,8 +11,8 @@ from hypothesis import strategies as st
 from scipy import signal as sps
 
 from handlab.models import signal as ms
+from handlab.models.errors import ModelError
 from handlab.models.signal import (
-    ModelError,
     SignalChain,
     StreamingMAV,
     StreamingRMS,
@@ -450,14 +450,14 @@ def test_window_seconds_round_to_samples():
     [
         ([{"kind": "notchh", "freq_hz": 50}],
          "unknown signal step kind 'notchh' in signal step 0; expected one of 'notch', 'highpass', "
-         "'lowpass', 'bandpass', 'rms', 'mav', 'abs', 'scale'; did you mean 'notch'?"),
+         "'lowpass', 'bandpass', 'rms', 'mav', 'abs', 'scale'. Did you mean 'notch'?"),
         ([{"kind": "notch", "freq_hz": 50}, {"kind": "hihgpass", "cutoff_hz": 20}],
          "unknown signal step kind 'hihgpass' in signal step 1; expected one of"),
         ([{"kind": "wavelet"}], "unknown signal step kind 'wavelet'"),
         ([{"freq_hz": 50}], "signal step 0 has no 'kind' key; expected one of"),
         (["notch"], "signal step 0 must be a dict with a 'kind' key, got 'notch'"),
         ([{"kind": "notch", "freq": 50}],
-         "signal step 0 ('notch'): unknown parameter 'freq'; expected 'freq_hz', 'quality'; did you mean 'freq_hz'?"),
+         "signal step 0 ('notch'): unknown parameter 'freq'; expected 'freq_hz', 'quality'. Did you mean 'freq_hz'?"),
         ([{"kind": "abs", "factor": 2}], "signal step 0 ('abs'): unknown parameter 'factor'; expected no parameters"),
         ([{"kind": "highpass"}], "signal step 0 ('highpass'): missing required parameter 'cutoff_hz'"),
         ([{"kind": "notch", "freq_hz": 50}, {"kind": "highpass", "cutoff_hz": 600}],

@@ -13,7 +13,7 @@ from sklearn.exceptions import ConvergenceWarning, NotFittedError
 from sklearn.utils.estimator_checks import parametrize_with_checks
 
 import handlab.models.synergy
-from handlab.models.signal import ModelError
+from handlab.models.errors import ModelError
 from handlab.models.synergy import SynergyDecoder
 
 # Rows: channel 0 = flexor (FDS), channel 1 = extensor (EDC). Column 0 is the flexor synergy
@@ -207,7 +207,7 @@ def test_fit_is_reproducible_and_clone_keeps_params(calibration):
         ({"flexor_channel": 1}, "flexor_channel and extensor_channel must differ, both are 1"),
         ({"extensor_channel": 5}, "extensor_channel=5 is not a column of X, which has 2 channels"),
         ({"flexor_channel": -1}, "flexor_channel must be a non-negative integer, got -1"),
-        ({"closing": "flexer"}, "closing must be one of 'flexor', 'extensor', got 'flexer'; did you mean 'flexor'?"),
+        ({"closing": "flexer"}, "closing must be one of 'flexor', 'extensor', got 'flexer'. Did you mean 'flexor'?"),
         ({"sigma_range": (0.5, -0.5)}, "sigma_range must be finite with low < high, got (0.5, -0.5)"),
         ({"sigma_range": 0.5}, "sigma_range must be a pair of numbers (low, high), got 0.5"),
     ],

@@ -7,13 +7,13 @@ from pathlib import Path
 
 import pytest
 
+from handlab.protocols import LIBRARY_DIR
 from handlab.protocols.errors import ProtocolError
 from handlab.protocols.loader import load_protocol
 from handlab.protocols.plan import expand_plan
 from handlab.sessions.schema import load_session
-from tests.conftest import EXAMPLES, LIBRARY
 
-ESF = LIBRARY / "esf-grasp-sets.toml"
+ESF = LIBRARY_DIR / "esf-grasp-sets.toml"
 
 
 def _variant(tmp_path: Path, old: str, new: str) -> Path:
@@ -49,8 +49,8 @@ def test_library_protocol_follows_the_paper() -> None:
     assert [e.conditions["condition"] for e in plan[::5000]] == ["NESF", "WESF", "WVM"]
 
 
-def test_dry_run_script_shortens_the_schedule() -> None:
-    s = load_session(EXAMPLES / "esf-grasp-dry-run.toml")
+def test_dry_run_script_shortens_the_schedule(examples_dir: Path) -> None:
+    s = load_session(examples_dir / "esf-grasp-dry-run.toml")
     assert s.model.subjects.ids == ["sim-01", "sim-02", "amp-01"]
     assert [b.repetitions for b in s.protocol.model.blocks] == [10, 10, 10]
     assert all(b.driver == "simulated" for b in s.model.devices.values())

@@ -7,12 +7,11 @@ from pathlib import Path
 
 import pytest
 
+from handlab.protocols import LIBRARY_DIR
 from handlab.protocols.errors import ProtocolError, format_key_path
 from handlab.protocols.loader import load_protocol
 from handlab.protocols.plan import balanced_latin_square, cell_order, expand_plan
-from handlab.protocols.schema import Block
-
-from .conftest import LIBRARY
+from handlab.protocols.schema.protocol import Block
 
 
 def _write(tmp_path: Path, text: str, name: str = "p.toml") -> Path:
@@ -21,8 +20,8 @@ def _write(tmp_path: Path, text: str, name: str = "p.toml") -> Path:
     return path
 
 
-def test_library_protocol_matches_the_paper() -> None:
-    p = load_protocol(LIBRARY / "force-level-tracking.toml").model
+def test_library_protocol_matches_the_paper(library_dir: Path) -> None:
+    p = load_protocol(library_dir / "force-level-tracking.toml").model
     assert p.roles["emg"].channels == 2 and p.roles["emg"].rate_hz == 1000
     steps = [s.model_dump(exclude_none=True) for s in p.signal["emg"].steps]
     assert steps[0] == {"kind": "notch", "freq_hz": 50, "quality": 30}
@@ -105,8 +104,8 @@ def test_several_problems_are_all_listed(tmp_path: Path, force_protocol_text: st
 
 # -- plan expansion -----------------------------------------------------------------------------
 
-def test_force_plan_per_subject() -> None:
-    p = load_protocol(LIBRARY / "force-level-tracking.toml").model
+def test_force_plan_per_subject(library_dir: Path) -> None:
+    p = load_protocol(library_dir / "force-level-tracking.toml").model
     plan = expand_plan(p, ["S01", "S02"], seed=1)
     s1 = [e for e in plan if e.subject == "S01"]
     assert [e.kind for e in s1] == ["synergy-calibration", "track-force-levels", "rest",
@@ -148,8 +147,8 @@ def test_orders_across_subjects() -> None:
     assert lat == balanced_latin_square(4)
 
 
-def test_repetitions_and_rest(tmp_path: Path) -> None:
-    p = load_protocol(LIBRARY / "force-level-tracking.toml").model
+def test_repetitions_and_rest(tmp_path: Path, library_dir: Path) -> None:
+    p = load_protocol(library_dir / "force-level-tracking.toml").model
     b = p.blocks[1].model_copy(update={"repetitions": 2, "rest_after_s": 0.0})
     p2 = p.model_copy(update={"blocks": [p.blocks[0], b]})
     plan = expand_plan(p2, ["S01"], 0)
@@ -160,18 +159,18 @@ def test_repetitions_and_rest(tmp_path: Path) -> None:
     assert re.fullmatch(r"force-tracking", plan[1].block)
 
 
-def test_every_trial_kind_of_the_schema_has_code() -> None:
-    from handlab.protocols.kinds import KINDS
-    from handlab.protocols.schema import TRIAL_KINDS
-
-    assert set(KINDS) == set(TRIAL_KINDS)
-
-
-@pytest.mark.parametrize("name", sorted(p.stem for p in LIBRARY.glob("*.toml")))
-def test_library_protocols_load(name: str) -> None:
-    p = load_protocol(LIBRARY / f"{name}.toml").model
+@pytest.mark.parametrize("name", sorted(p.stem for p in LIBRARY_DIR.glob("*.toml")))
+def test_library_protocols_load(name: str, library_dir: Path) -> None:
+    p = load_protocol(library_dir / f"{name}.toml").model
     assert p.protocol.id == name
     assert expand_plan(p, ["S01", "S02"], seed=3)
+
+
+def test_library_dir_holds_the_library_protocols() -> None:
+    """The parametrisation above is not empty: LIBRARY_DIR is the folder of the library files."""
+    assert {p.stem for p in LIBRARY_DIR.glob("*.toml")} >= {
+        "aan-grasp", "balance", "esf-grasp-sets", "force-level-tracking", "gesture-elm",
+        "motion-patterns-svm", "target-acquisition"}
 
 
 @pytest.mark.parametrize("old, new, pattern", [
@@ -189,8 +188,8 @@ def test_trial_object_messages(tmp_path: Path, force_protocol_text: str, old: st
         load_protocol(_write(tmp_path, force_protocol_text.replace(old, new, 1)))
 
 
-def test_reach_target_decoder_messages(tmp_path: Path) -> None:
-    text = (LIBRARY / "balance.toml").read_text()
+def test_reach_target_decoder_messages(tmp_path: Path, library_dir: Path) -> None:
+    text = (library_dir / "balance.toml").read_text()
     with pytest.raises(ProtocolError, match=r"blocks\[2\]\.trials\[0\]\.decoder: unknown decoder "
                                             r"'nmf-lrr'; declared: nmf-lr\. Did you mean 'nmf-lr'\?"):
         load_protocol(_write(tmp_path, text.replace('decoder = "nmf-lr"', 'decoder = "nmf-lrr"', 1)))

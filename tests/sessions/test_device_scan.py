@@ -9,7 +9,7 @@ import pytest
 from handlab.sessions import device_scan
 from handlab.cli import main
 
-from .fakes.fake_myo import FakeAir, FakeMyo
+from ..fakes.fake_myo import FakeAir, FakeMyo
 
 
 def test_scan_finds_the_armbands_in_range() -> None:

@@ -3,7 +3,6 @@ as aborted with everything it recorded, and the session can be resumed."""
 
 from __future__ import annotations
 
-import os
 import signal
 import subprocess
 import threading
@@ -17,8 +16,6 @@ from handlab.sessions.prompts import AutoPrompter
 from handlab.sessions.runner import run_session
 from handlab.sessions.store import StoreReader
 
-from .short_session import ROOT, write_short_session
-
 
 class _StopOnLetGo(AutoPrompter):
     """The experimenter presses Ctrl-C when asked to let go of the first object."""
@@ -30,8 +27,9 @@ class _StopOnLetGo(AutoPrompter):
         return answer
 
 
-def test_interrupt_makes_actuators_safe_and_keeps_the_attempt(tmp_path: Path) -> None:
-    session = write_short_session(tmp_path)
+def test_interrupt_makes_actuators_safe_and_keeps_the_attempt(tmp_path: Path,
+                                                               short_session) -> None:
+    session = short_session.write(tmp_path)
     store = tmp_path / "s.sqlite"
     rigs = []
 
@@ -59,13 +57,12 @@ def test_interrupt_makes_actuators_safe_and_keeps_the_attempt(tmp_path: Path) ->
         assert r.sessions()[0]["status"] == "completed"
 
 
-def test_ctrl_c_on_the_command_line_exits_130(tmp_path: Path) -> None:
-    session = write_short_session(tmp_path)
+def test_ctrl_c_on_the_command_line_exits_130(tmp_path: Path, short_session) -> None:
+    session = short_session.write(tmp_path)
     store = tmp_path / "s.sqlite"
     proc = subprocess.Popen([sys.executable, "-m", "handlab.cli", "run", str(session),
                              "--store", str(store), "-q"], cwd=tmp_path,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            env={**os.environ, "PYTHONPATH": str(ROOT)})
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline:
         if store.exists():
@@ -107,8 +104,9 @@ class _ConsoleKeyOnLetGo(AutoPrompter):
         return "retry"
 
 
-def test_stop_inside_a_trial_ends_it_within_one_tick_and_retry_continues(tmp_path: Path) -> None:
-    session = write_short_session(tmp_path)
+def test_stop_inside_a_trial_ends_it_within_one_tick_and_retry_continues(tmp_path: Path,
+                                                                          short_session) -> None:
+    session = short_session.write(tmp_path)
     store = tmp_path / "s.sqlite"
     prompters = []
 

@@ -1,6 +1,6 @@
 """The ESF study in a shared store: a subject who never closes the hand gives counted failed
-grasps ("no-close"), and the report reads only the esf-grasp-sets rows and keeps two runs
-with the same subject ids apart."""
+grasps ("no-close"), and the report section reads only the esf-grasp rows and keeps two runs
+with the same subject ids apart (write_report itself refuses a store of two protocols)."""
 
 from __future__ import annotations
 
@@ -9,22 +9,22 @@ from pathlib import Path
 
 import pytest
 
-import handlab.sessions.rig
-from handlab.analysis.report_esf import write_esf_report
-from handlab.analysis.store_io import trials_table
+import handlab.devices.sim.esf
+from handlab.analysis.errors import AnalysisError
+from handlab.analysis.render import render_md
+from handlab.analysis.report import write_report
+from handlab.analysis.sections import ReportContext, run_section
+from handlab.analysis.store_io import attempts_table, session_protocol, trials_table
 from handlab.devices.sim.esf import esf_cohort
 from handlab.sessions.prompts import AutoPrompter
 from handlab.sessions.runner import run_session
 from handlab.sessions.store import StoreReader
 
-from .conftest import EXAMPLES
-from .short_session import write_short_session
-
 pytestmark = pytest.mark.slow
 
 
-def _esf_session(folder: Path, session_id: str) -> Path:
-    text = (EXAMPLES / "esf-grasp-dry-run.toml").read_text()
+def _esf_session(folder: Path, examples_dir: Path, session_id: str) -> Path:
+    text = (examples_dir / "esf-grasp-dry-run.toml").read_text()
     for old, new in (("repetitions = { nesf = 10, wesf = 10, wvm = 10 }",
                       "repetitions = { nesf = 1, wesf = 1, wvm = 1 }"),
                      ('"../../protocols/library/esf-grasp-sets.toml"', '"library:esf-grasp-sets"'),
@@ -39,26 +39,34 @@ def _esf_session(folder: Path, session_id: str) -> Path:
 
 
 @pytest.fixture(scope="module")
-def shared_store(tmp_path_factory: pytest.TempPathFactory) -> dict:
+def shared_store(tmp_path_factory: pytest.TempPathFactory, examples_dir: Path,
+                 short_session) -> dict:
     root = tmp_path_factory.mktemp("esf-store")
     store = root / "shared.sqlite"
-    first = run_session(_esf_session(root, "esf-a"), store_path=store,
+    first = run_session(_esf_session(root, examples_dir, "esf-a"), store_path=store,
                         prompter_factory=AutoPrompter)
     mp = pytest.MonkeyPatch()
     try:   # a cohort too weak to cross the flexor threshold: nobody closes the hand
-        mp.setattr(handlab.sessions.rig, "esf_cohort", lambda subjects, seed: [
+        mp.setattr(handlab.devices.sim.esf, "esf_cohort", lambda subjects, seed: [
             dataclasses.replace(p, effort=0.02) for p in esf_cohort(subjects, seed)])
-        weak = run_session(_esf_session(root, "esf-b"), store_path=store,
+        weak = run_session(_esf_session(root, examples_dir, "esf-b"), store_path=store,
                            prompter_factory=AutoPrompter)
     finally:
         mp.undo()
-    other = run_session(write_short_session(root / "force"), store_path=store,
+    other = run_session(short_session.write(root / "force"), store_path=store,
                         prompter_factory=AutoPrompter)
     with StoreReader(store) as reader:
         trials = trials_table(reader)
-    report = write_esf_report(store, root / "report")
-    return {"first": first, "weak": weak, "other": other, "trials": trials,
-            "md": (report.parent / "report.md").read_text()}
+        ctx = ReportContext(reader=reader, store_path=store, sessions=reader.sessions(),
+                            trials=trials_table(reader, with_kind=True),
+                            attempts=attempts_table(reader),
+                            protocol=session_protocol(reader, "esf-a"),
+                            out_dir=root / "report", fig_dir=root / "report" / "figures")
+        ctx.fig_dir.mkdir(parents=True)
+        md = render_md(run_section("esf-success-ratios", ctx))
+    with pytest.raises(AnalysisError, match=r"the sessions ran different protocol texts"):
+        write_report(store, root / "refused")
+    return {"first": first, "weak": weak, "other": other, "trials": trials, "md": md}
 
 
 def test_a_grasp_never_closed_is_a_counted_failure(shared_store: dict) -> None:

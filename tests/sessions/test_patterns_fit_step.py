@@ -14,8 +14,6 @@ from handlab.analysis.store_io import trials_table
 from handlab.sessions.runner import run_session
 from handlab.sessions.store import Store, StoreReader
 
-from .conftest import LIBRARY
-
 SESSION = """
 [session]
 id = "patterns-fit-step"
@@ -42,11 +40,11 @@ def _rows(a: np.ndarray) -> set[bytes]:
 
 
 @pytest.fixture(scope="module")
-def step(tmp_path_factory):
+def step(tmp_path_factory, library_dir):
     """One session of one subject, with spies on the fit function, the grid search and every
     SVC fit."""
     folder = tmp_path_factory.mktemp("fit-step")
-    text = (LIBRARY / "motion-patterns-svm.toml").read_text()
+    text = (library_dir / "motion-patterns-svm.toml").read_text()
     cut = text.index("[[blocks]]                     # with the half hour")
     (folder / "protocol.toml").write_text(text[:cut])
     script = folder / "session.toml"

@@ -22,8 +22,7 @@ from handlab.sessions.runner import run_session
 from handlab.sessions.schema import load_session
 from handlab.sessions.store import StoreReader
 
-from .fakes.fake_myo import FakeAir, FakeMyo
-from .short_session import ROOT, library_session
+from ..fakes.fake_myo import FakeAir, FakeMyo
 
 ADDRESS = "D4:0A:1E:00:00:01"
 
@@ -33,6 +32,9 @@ id = "armband-recording"
 title = "Prompted recording with a Myo armband"
 version = "1"
 control_rate_hz = 50
+
+[simulation]
+world = "armband"
 
 [roles.emg]
 kind = "emg"
@@ -136,34 +138,35 @@ def test_bad_bindings_name_the_role_and_the_field(tmp_path: Path, devices: str,
 
 
 def test_limits_come_from_the_session_script_and_cannot_be_loosened_by_a_protocol(
-        tmp_path: Path) -> None:
+        tmp_path: Path, short_session) -> None:
     base = 'emg = { driver = "simulated" }\nscreen = { driver = "simulated" }\n'
-    path = library_session(tmp_path / "limits.toml", "aan-grasp", base + 'glove = { driver = '
-                           '"simulated", limits = { max_finger_force_n = 4 } }\n')
+    path = short_session.library(tmp_path / "limits.toml", "aan-grasp", base + 'glove = { '
+                                 'driver = "simulated", limits = { max_finger_force_n = 4 } }\n')
     loaded = load_session(path)
     rig = SessionRig(loaded.protocol.model, dict(loaded.model.devices), 0)
     glove = rig.devices["glove"]
     assert glove.limits == GloveLimits(max_finger_force_n=4.0)
     assert glove.command_forces([30.0, 2.0, float("nan")]) == [4.0, 2.0, 0.0]
-    library_session(path, "aan-grasp", base + 'glove = { driver = "simulated", limits = { '
-                    'max_finger_force = 4 } }\n')
+    short_session.library(path, "aan-grasp", base + 'glove = { driver = "simulated", limits = { '
+                          'max_finger_force = 4 } }\n')
     with pytest.raises(ProtocolError, match=r"devices\.glove\.limits: unknown limit "
                                             r"'max_finger_force'.*Did you mean 'max_finger_force_n'"):
         load_session(path)
 
 
-def test_schedule_in_the_session_script_shortens_named_blocks(tmp_path: Path) -> None:
+def test_schedule_in_the_session_script_shortens_named_blocks(tmp_path: Path,
+                                                              short_session) -> None:
     devices = ('emg = { driver = "simulated" }\nimu = { driver = "simulated" }\n'
                'screen = { driver = "simulated" }\n')
-    path = library_session(tmp_path / "short.toml", "target-acquisition", devices,
-                           extra='[schedule]\nrepetitions = { target-acquisition = 2 }\n'
-                                 'note = "two of each cell"\n')
+    path = short_session.library(tmp_path / "short.toml", "target-acquisition", devices,
+                                 extra='[schedule]\nrepetitions = { target-acquisition = 2 }\n'
+                                       'note = "two of each cell"\n')
     loaded = load_session(path)
     blocks = {b.id: b for b in loaded.protocol.model.blocks}
     assert blocks["target-acquisition"].repetitions == 2
     assert blocks["training"].repetitions == 1
-    library_session(path, "target-acquisition", devices,
-                    extra='[schedule]\nrepetitions = { target-aquisition = 2 }\n')
+    short_session.library(path, "target-acquisition", devices,
+                          extra='[schedule]\nrepetitions = { target-aquisition = 2 }\n')
     with pytest.raises(ProtocolError, match=r"schedule\.repetitions\.target-aquisition: protocol "
                                             r"'target-acquisition' has no block.*Did you mean"):
         load_session(path)
@@ -281,8 +284,8 @@ def test_stream_stats_counts_gaps_and_missing_samples() -> None:
     assert res["longest_gap_s"] == pytest.approx(0.06)
 
 
-def test_hand_safe_state_is_configured_per_device(tmp_path: Path) -> None:
-    path = library_session(tmp_path / "safe-open.toml", "force-level-tracking", """\
+def test_hand_safe_state_is_configured_per_device(tmp_path: Path, short_session) -> None:
+    path = short_session.library(tmp_path / "safe-open.toml", "force-level-tracking", """\
         emg = { driver = "simulated" }
         hand = { driver = "simulated", safe = "open", limits = { max_joint_velocity_rad_s = 2.0 } }
         vibration = { driver = "simulated" }
@@ -303,19 +306,21 @@ def test_hand_safe_state_is_configured_per_device(tmp_path: Path) -> None:
 
 # -- serial devices on emulated ports ------------------------------------------------------------
 
-def _aan_session(tmp: Path, glove: str) -> Path:
-    return library_session(tmp / "glove-bench.toml", "aan-grasp",
-                           'emg = { driver = "simulated" }\nscreen = { driver = "simulated" }\n'
-                           + glove + "\n")
+def _aan_session(short_session, tmp: Path, glove: str) -> Path:
+    return short_session.library(
+        tmp / "glove-bench.toml", "aan-grasp",
+        'emg = { driver = "simulated" }\nscreen = { driver = "simulated" }\n' + glove + "\n")
 
 
-def test_a_soft_glove_on_a_serial_port_is_capped_by_the_session_script(tmp_path: Path) -> None:
+def test_a_soft_glove_on_a_serial_port_is_capped_by_the_session_script(tmp_path: Path,
+                                                                       short_session) -> None:
     from handlab.devices.serial.emulators import SoftGloveEmulator
 
     emu = SoftGloveEmulator().start_pty()
     try:
-        path = _aan_session(tmp_path, f'glove = {{ driver = "soft-glove", port = "{emu.port}", '
-                                      'limits = { max_finger_force_n = 4.0 } }')
+        path = _aan_session(short_session, tmp_path,
+                            f'glove = {{ driver = "soft-glove", port = "{emu.port}", '
+                            'limits = { max_finger_force_n = 4.0 } }')
         loaded = load_session(path)
         rig = SessionRig(loaded.protocol.model, dict(loaded.model.devices), 0)
         glove = rig.devices["glove"]
@@ -346,13 +351,14 @@ def test_a_soft_glove_on_a_serial_port_is_capped_by_the_session_script(tmp_path:
         emu.stop()
 
 
-def test_devices_check_on_serial_ports_and_an_unplugged_one(tmp_path: Path) -> None:
+def test_devices_check_on_serial_ports_and_an_unplugged_one(tmp_path: Path, short_session) -> None:
     from handlab.devices.serial.emulators import SoftGloveEmulator
     from handlab.sessions.device_check import check_session_devices
 
     emu = SoftGloveEmulator().start_pty()
     try:
-        path = _aan_session(tmp_path, f'glove = {{ driver = "soft-glove", port = "{emu.port}" }}')
+        path = _aan_session(short_session, tmp_path,
+                            f'glove = {{ driver = "soft-glove", port = "{emu.port}" }}')
         res = check_session_devices(path, seconds=1.5)
         glove = res["devices"]["glove"]
         assert res["ok"], res
@@ -360,20 +366,21 @@ def test_devices_check_on_serial_ports_and_an_unplugged_one(tmp_path: Path) -> N
         assert glove["expected_rate_hz"] == pytest.approx(2.0)
     finally:
         emu.stop()
-    path = _aan_session(tmp_path, 'glove = { driver = "soft-glove", port = "/dev/ttyHANDLAB9" }')
+    path = _aan_session(short_session, tmp_path,
+                        'glove = { driver = "soft-glove", port = "/dev/ttyHANDLAB9" }')
     res = check_session_devices(path, seconds=0.5)
     assert not res["ok"]
     assert "/dev/ttyHANDLAB9" in res["devices"]["glove"]["problem"]
 
 
 def test_a_real_armband_with_a_simulated_glove_for_a_real_subject(
-        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch, short_session) -> None:
     """How a lab develops: the armband is real, the glove simulated; the simulated glove runs
     in a world of its own (no simulated person is read), its limits still apply."""
     from handlab.devices.clock import WallClock
     from handlab.devices.sim.glove import GloveWorld
 
-    path = library_session(tmp_path / "mixed.toml", "aan-grasp", f"""\
+    path = short_session.library(tmp_path / "mixed.toml", "aan-grasp", f"""\
         emg = {{ driver = "myo", address = "{ADDRESS}" }}
         glove = {{ driver = "simulated", limits = {{ max_finger_force_n = 6 }} }}
         screen = {{ driver = "simulated" }}
@@ -422,7 +429,7 @@ def test_devices_check_command_line_without_bluetooth(tmp_path: Path,
     assert out.rstrip().endswith("some devices have problems (see above)")
 
 
-def test_a_busy_serial_port_is_named_with_the_reason(tmp_path: Path) -> None:
+def test_a_busy_serial_port_is_named_with_the_reason(tmp_path: Path, short_session) -> None:
     from handlab.devices.base import DeviceError
     from handlab.devices.serial import SerialSoftGlove
     from handlab.devices.serial.emulators import SoftGloveEmulator
@@ -435,7 +442,8 @@ def test_a_busy_serial_port_is_named_with_the_reason(tmp_path: Path) -> None:
         with pytest.raises(DeviceError, match=r"glove: cannot open serial port '"
                            + re.escape(emu.port) + r"'.*the port is busy: another program"):
             SerialSoftGlove(emu.port, boot_timeout_s=2.0).open()
-        path = _aan_session(tmp_path, f'glove = {{ driver = "soft-glove", port = "{emu.port}" }}')
+        path = _aan_session(short_session, tmp_path,
+                            f'glove = {{ driver = "soft-glove", port = "{emu.port}" }}')
         res = check_session_devices(path, seconds=0.5)
         assert not res["ok"] and "the port is busy" in res["devices"]["glove"]["problem"]
     finally:
@@ -444,13 +452,13 @@ def test_a_busy_serial_port_is_named_with_the_reason(tmp_path: Path) -> None:
 
 
 def test_run_with_an_unplugged_device_is_one_message_and_closes_what_it_opened(
-        tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+        tmp_path: Path, capsys: pytest.CaptureFixture, short_session) -> None:
     from handlab.devices.serial.emulators import VibroMotorEmulator
     from handlab.cli import main
 
     emu = VibroMotorEmulator().start_pty()
     try:
-        path = library_session(tmp_path / "unplugged.toml", "force-level-tracking", f"""\
+        path = short_session.library(tmp_path / "unplugged.toml", "force-level-tracking", f"""\
             emg = {{ driver = "simulated" }}
             vibration = {{ driver = "vibro-motor", port = "{emu.port}" }}
             hand = {{ driver = "serial-hand", port = "/dev/ttyHANDLAB7" }}
@@ -474,13 +482,15 @@ def test_run_with_an_unplugged_device_is_one_message_and_closes_what_it_opened(
 
 
 def test_devices_check_command_line_on_a_serial_port(tmp_path: Path,
-                                                    capsys: pytest.CaptureFixture) -> None:
+                                                    capsys: pytest.CaptureFixture,
+                                                    short_session) -> None:
     from handlab.devices.serial.emulators import SoftGloveEmulator
     from handlab.cli import main
 
     emu = SoftGloveEmulator().start_pty()
     try:
-        path = _aan_session(tmp_path, f'glove = {{ driver = "soft-glove", port = "{emu.port}" }}')
+        path = _aan_session(short_session, tmp_path,
+                            f'glove = {{ driver = "soft-glove", port = "{emu.port}" }}')
         assert main(["devices", "check", str(path), "--seconds", "1.5"]) == 0
     finally:
         emu.stop()
@@ -525,10 +535,10 @@ def test_the_driver_names_of_session_scripts_are_the_registered_drivers() -> Non
 
 
 def test_validate_says_what_the_session_script_changed_in_the_schedule(
-        capsys: pytest.CaptureFixture) -> None:
+        capsys: pytest.CaptureFixture, examples_dir: Path) -> None:
     from handlab.cli import main
 
-    assert main(["validate", str(ROOT / "sessions" / "examples" / "esf-grasp-dry-run.toml")]) == 0
+    assert main(["validate", str(examples_dir / "esf-grasp-dry-run.toml")]) == 0
     out = capsys.readouterr().out
     assert ("schedule changed by the session script: nesf repetitions 10, wesf repetitions 10, "
             "wvm repetitions 10 (10 grasps of every object per condition instead of the paper's "

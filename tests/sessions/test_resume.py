@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import csv
 import io
-import os
 import signal
 import sqlite3
 import subprocess
@@ -25,7 +24,6 @@ import pytest
 from handlab.analysis.export import export_csv
 from handlab.cli import main
 from handlab.sessions.store import StoreError, StoreReader
-from .short_session import (ROOT, write_short_session)
 
 N_PLAN = 14                        # 2 subjects x (calibration + 3 x (track, rest))
 TRACK = "track-force-levels"
@@ -44,8 +42,7 @@ def start_run(session: Path, store: Path, *extra: str) -> subprocess.Popen:
     try:
         return subprocess.Popen(
             [sys.executable, "-m", "handlab.cli", "run", str(session), "--store", str(store),
-             "-q", *extra], cwd=store.parent, stdout=log, stderr=subprocess.STDOUT,
-            env={**os.environ, "PYTHONPATH": str(ROOT)})
+             "-q", *extra], cwd=store.parent, stdout=log, stderr=subprocess.STDOUT)
     finally:
         log.close()
 
@@ -141,11 +138,11 @@ def rows_by_key(trials_csv: Path) -> dict[tuple, dict]:
     return {(r["subject"], r["block"], r["trial"], r["level_index"]): r for r in rows}
 
 
-def test_kill_during_a_trial_then_resume(tmp_path):
+def test_kill_during_a_trial_then_resume(tmp_path, short_session):
     """Kill while a track-force-levels attempt is running (after another one completed)."""
     for attempt in range(KILL_TRIES):
         folder = tmp_path / f"try{attempt}"
-        session = write_short_session(folder)
+        session = short_session.write(folder)
         store = folder / "run.sqlite"
         proc = start_run(session, store)
         poll_store(store, proc, mid_tracking)
@@ -166,8 +163,7 @@ def test_kill_during_a_trial_then_resume(tmp_path):
 
     res = subprocess.run(
         [sys.executable, "-m", "handlab.cli", "run", str(session), "--store", str(store),
-         "--resume"], cwd=folder, capture_output=True, text=True, timeout=TIMEOUT_S,
-        env={**os.environ, "PYTHONPATH": str(ROOT)})
+         "--resume"], cwd=folder, capture_output=True, text=True, timeout=TIMEOUT_S)
     assert res.returncode == 0, res.stderr
     assert "Traceback" not in res.stderr
     assert (f"attempt at plan entry {interrupted['plan_index']} was interrupted: marked "
@@ -191,9 +187,9 @@ def test_kill_during_a_trial_then_resume(tmp_path):
 
 
 @pytest.mark.parametrize("delay_s", [0.0, 0.9, 2.1])
-def test_kill_at_any_moment_then_resume(tmp_path, capsys, delay_s):
+def test_kill_at_any_moment_then_resume(tmp_path, capsys, short_session, delay_s):
     """Kill ``delay_s`` after the session row is in the store: it opens, resume finishes."""
-    session = write_short_session(tmp_path)
+    session = short_session.write(tmp_path)
     store = tmp_path / "run.sqlite"
     proc = start_run(session, store)
     poll_store(store, proc, lambda snap: len(snap["sessions"]) == 1)

@@ -13,15 +13,13 @@ from hypothesis import strategies as st
 from handlab.sessions.rig import SessionRig
 from handlab.sessions.schema import load_session
 
-from .short_session import library_session
-
 ANY_FLOAT = st.one_of(st.floats(allow_nan=True, allow_infinity=True),
                       st.floats(-1e3, 1e3), st.sampled_from([0.0, -0.0, 1e308, -1e308]))
 
 
-def _rig(tmp: Path, protocol: str, devices: str) -> SessionRig:
-    loaded = load_session(library_session(tmp / "streams.toml", protocol.removesuffix(".toml"),
-                                          devices))
+def _rig(short_session, tmp: Path, protocol: str, devices: str) -> SessionRig:
+    loaded = load_session(short_session.library(tmp / "streams.toml",
+                                                protocol.removesuffix(".toml"), devices))
     return SessionRig(loaded.protocol.model, dict(loaded.model.devices), 0)
 
 
@@ -34,8 +32,9 @@ def _spy(device, method: str) -> list:
 @settings(max_examples=60, deadline=None)
 @given(st.lists(st.lists(ANY_FLOAT, min_size=3, max_size=3), min_size=1, max_size=40),
        st.floats(0.5, 30.0))
-def test_glove_force_stream_never_exceeds_the_session_cap(tmp_path_factory, stream, cap):
-    rig = _rig(tmp_path_factory.mktemp("g"), "aan-grasp.toml", f"""\
+def test_glove_force_stream_never_exceeds_the_session_cap(tmp_path_factory, short_session, stream,
+                                                          cap):
+    rig = _rig(short_session, tmp_path_factory.mktemp("g"), "aan-grasp.toml", f"""\
         emg = {{ driver = "simulated" }}
         screen = {{ driver = "simulated" }}
         glove = {{ driver = "simulated", limits = {{ max_finger_force_n = {cap!r} }} }}
@@ -54,9 +53,9 @@ def test_glove_force_stream_never_exceeds_the_session_cap(tmp_path_factory, stre
 @settings(max_examples=60, deadline=None)
 @given(st.lists(st.lists(ANY_FLOAT, min_size=15, max_size=15), min_size=1, max_size=30),
        st.lists(ANY_FLOAT, min_size=1, max_size=30), st.floats(0.1, 5.0), st.floats(0.05, 1.0))
-def test_hand_and_vibration_streams_stay_inside_their_limits(tmp_path_factory, hand_stream,
-                                                            vib_stream, vmax, on_max):
-    rig = _rig(tmp_path_factory.mktemp("h"), "force-level-tracking.toml", f"""\
+def test_hand_and_vibration_streams_stay_inside_their_limits(tmp_path_factory, short_session,
+                                                            hand_stream, vib_stream, vmax, on_max):
+    rig = _rig(short_session, tmp_path_factory.mktemp("h"), "force-level-tracking.toml", f"""\
         emg = {{ driver = "simulated" }}
         hand = {{ driver = "simulated", limits = {{ max_joint_velocity_rad_s = {vmax!r} }} }}
         vibration = {{ driver = "simulated", limits = {{ max_on_s = {on_max!r} }} }}
@@ -77,8 +76,8 @@ def test_hand_and_vibration_streams_stay_inside_their_limits(tmp_path_factory, h
     assert all(0.0 <= p <= min(on_max, 1.0) for p in pulses)
 
 
-def _esf_rig(tmp: Path, extra_limits: str = "") -> SessionRig:
-    return _rig(tmp, "esf-grasp-sets.toml", f"""\
+def _esf_rig(short_session, tmp: Path, extra_limits: str = "") -> SessionRig:
+    return _rig(short_session, tmp, "esf-grasp-sets.toml", f"""\
         emg = {{ driver = "simulated" }}
         hand = {{ driver = "simulated", limits = {{ max_torque_nm = 0.9 }} }}
         screen = {{ driver = "simulated" }}
@@ -92,10 +91,10 @@ def _esf_rig(tmp: Path, extra_limits: str = "") -> SessionRig:
                 min_size=1, max_size=40),
        st.lists(st.lists(ANY_FLOAT, min_size=3, max_size=3), min_size=1, max_size=20))
 def test_stimulator_and_prosthetic_hand_streams_stay_inside_the_session_caps(
-        tmp_path_factory, stim_stream, hand_stream):
+        tmp_path_factory, short_session, stim_stream, hand_stream):
     from handlab.devices.base import DeviceError
 
-    rig = _esf_rig(tmp_path_factory.mktemp("e"))
+    rig = _esf_rig(short_session, tmp_path_factory.mktemp("e"))
     stim, hand = rig.devices["stimulator"], rig.devices["hand"]
     pulses = _spy(stim, "_write_channel")
     closes = _spy(hand, "_write_close")
@@ -114,10 +113,10 @@ def test_stimulator_and_prosthetic_hand_streams_stay_inside_the_session_caps(
     assert all(0.0 <= x <= 0.9 for t in closes for x in t) and closes[-1] == [0.0] * 3
 
 
-def test_command_rate_limits_from_the_session_script(tmp_path) -> None:
+def test_command_rate_limits_from_the_session_script(tmp_path, short_session) -> None:
     from handlab.devices.clock import SimulatedClock
 
-    rig = _rig(tmp_path, "aan-grasp.toml", """\
+    rig = _rig(short_session, tmp_path, "aan-grasp.toml", """\
         emg = { driver = "simulated" }
         screen = { driver = "simulated" }
         glove = { driver = "simulated", limits = { max_finger_force_n = 4, min_command_interval_s = 0.1 } }
@@ -136,7 +135,7 @@ def test_command_rate_limits_from_the_session_script(tmp_path) -> None:
     rig.safe_state()                                    # never rate-limited
     assert sent[-1] == [0.0, 0.0, 0.0]
 
-    erig = _esf_rig(tmp_path, ", min_command_interval_s = 0.2")
+    erig = _esf_rig(short_session, tmp_path, ", min_command_interval_s = 0.2")
     eclock = SimulatedClock(0.0)
     erig.clock = eclock
     stim = erig.devices["stimulator"]

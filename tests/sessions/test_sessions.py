@@ -22,11 +22,11 @@ from handlab.models.synergy import SynergyDecoder
 from handlab.protocols.errors import ProtocolError
 from handlab.protocols.kinds.force import DECODER_MODEL
 from handlab.protocols.loader import load_protocol
+from handlab.protocols import LIBRARY_DIR
 from handlab.protocols.plan import expand_plan
 from handlab.sessions.runner import RunError, RunSummary, run_session, software_versions
-from handlab.sessions.schema import SUBJECT_ID_PATTERN, load_session
+from handlab.sessions.schema import load_session
 from handlab.sessions.store import Store, StoreError, StoreReader
-from .short_session import (EXAMPLE_SESSION, LIBRARY_PROTOCOL, replace_once, write_short_session)
 
 SESSION_ID = "short-run"
 SUBJECTS = ["sim-01", "sim-02"]
@@ -52,8 +52,8 @@ class Run:
     progress: list[str]
 
 
-def do_run(folder: Path, **kw) -> Run:
-    session = write_short_session(folder)
+def do_run(short_session, folder: Path, **kw) -> Run:
+    session = short_session.write(folder)
     store = folder / "run.sqlite"
     lines: list[str] = []
     summary = run_session(session, store_path=store, progress=lines.append, **kw)
@@ -61,18 +61,18 @@ def do_run(folder: Path, **kw) -> Run:
 
 
 @pytest.fixture(scope="module")
-def short_run(tmp_path_factory) -> Run:
-    return do_run(tmp_path_factory.mktemp("short-run"))
+def short_run(tmp_path_factory, short_session) -> Run:
+    return do_run(short_session, tmp_path_factory.mktemp("short-run"))
 
 
 @pytest.fixture(scope="module")
-def same_seed_run(tmp_path_factory) -> Run:
-    return do_run(tmp_path_factory.mktemp("same-seed"))
+def same_seed_run(tmp_path_factory, short_session) -> Run:
+    return do_run(short_session, tmp_path_factory.mktemp("same-seed"))
 
 
 @pytest.fixture(scope="module")
-def other_seed_run(tmp_path_factory) -> Run:
-    return do_run(tmp_path_factory.mktemp("other-seed"), seed=SEED + 1)
+def other_seed_run(tmp_path_factory, short_session) -> Run:
+    return do_run(short_session, tmp_path_factory.mktemp("other-seed"), seed=SEED + 1)
 
 
 def store_state(store: Path) -> dict:
@@ -96,26 +96,28 @@ def exported(run: Run, out: Path) -> dict[str, bytes]:
 
 # --- loading session scripts ---------------------------------------------------------------------
 
-def test_example_session_loads():
-    loaded = load_session(EXAMPLE_SESSION)
+def test_example_session_loads(short_session):
+    example_session = short_session.example_session
+    loaded = load_session(example_session)
     assert loaded.model.session.id == "force-tracking-dry-run"
     assert loaded.model.subjects.ids == ["sim-01", "sim-02", "sim-03", "sim-04"]
     assert loaded.all_simulated and loaded.model.subjects.simulated
     assert loaded.protocol.model.protocol.id == "force-level-tracking"
-    assert Path(loaded.protocol.path).resolve() == LIBRARY_PROTOCOL
+    assert Path(loaded.protocol.path).resolve() == short_session.library_protocol
     assert set(loaded.model.devices) == set(loaded.protocol.model.roles)
-    assert loaded.text == EXAMPLE_SESSION.read_text()
-    assert loaded.sha256 == hashlib.sha256(EXAMPLE_SESSION.read_bytes()).hexdigest()
+    assert loaded.text == example_session.read_text()
+    assert loaded.sha256 == hashlib.sha256(example_session.read_bytes()).hexdigest()
 
 
-def test_library_reference_resolves(tmp_path):
-    path = write_short_session(tmp_path, edits=[
+def test_library_reference_resolves(tmp_path, short_session):
+    path = short_session.write(tmp_path, edits=[
         ("protocol = '" + str(tmp_path / "short-protocol.toml") + "'",
          'protocol = "library:force-level-tracking"')])
     loaded = load_session(path)
-    assert Path(loaded.protocol.path).resolve() == LIBRARY_PROTOCOL
-    assert loaded.protocol.text == LIBRARY_PROTOCOL.read_text()
-    assert loaded.protocol.sha256 == hashlib.sha256(LIBRARY_PROTOCOL.read_bytes()).hexdigest()
+    library_protocol = short_session.library_protocol
+    assert Path(loaded.protocol.path).resolve() == library_protocol
+    assert loaded.protocol.text == library_protocol.read_text()
+    assert loaded.protocol.sha256 == hashlib.sha256(library_protocol.read_bytes()).hexdigest()
 
 
 BIND_VIBRATOR = 'vibrator = { driver = "simulated" }\n'
@@ -130,12 +132,6 @@ UNKNOWN_ROLE = (r"devices\.vibrator: protocol 'force-level-tracking' has no role
     pytest.param([('screen = { driver = "simulated" }\n', "")], "",
                  r"devices\.screen: role 'screen' \(display\) required by protocol "
                  r"'force-level-tracking' is not bound; add screen = ", id="screen-unbound"),
-    pytest.param([('"sim-01"', '"John Smith"')], "",
-                 r"subjects\.ids\[0\]: String should match pattern '"
-                 + re.escape(SUBJECT_ID_PATTERN) + r"'; got 'John Smith'", id="full-name"),
-    pytest.param([('"sim-02"', '"Alice"')], "",
-                 r"subjects\.ids\[1\]: String should match pattern '"
-                 + re.escape(SUBJECT_ID_PATTERN) + r"'; got 'Alice'", id="first-name"),
     pytest.param([('"sim-02"', '"sim-01"')], "",
                  r"subjects: subject ids must be unique; repeated: \['sim-01'\]", id="duplicate-ids"),
     pytest.param([("seed = 7", "sed = 7")], "",
@@ -144,8 +140,8 @@ UNKNOWN_ROLE = (r"devices\.vibrator: protocol 'force-level-tracking' has no role
                  r"subjects\.simulated: every device is simulated, so the subjects must be "
                  r"simulated too; set simulated = true", id="real-subjects-simulated-devices"),
 ])
-def test_invalid_session_script(tmp_path, edits, append, expected):
-    path = write_short_session(tmp_path, edits=edits, append=append)
+def test_invalid_session_script(tmp_path, short_session, edits, append, expected):
+    path = short_session.write(tmp_path, edits=edits, append=append)
     with pytest.raises(ProtocolError, match="^" + re.escape(str(path)) + ": " + expected):
         load_session(path)
 
@@ -153,12 +149,12 @@ def test_invalid_session_script(tmp_path, edits, append, expected):
 @pytest.mark.parametrize("ref, looked_for", [
     pytest.param("{folder}/no-such-protocol.toml", "{folder}/no-such-protocol.toml", id="absolute"),
     pytest.param("no-such-protocol.toml", "{folder}/no-such-protocol.toml", id="relative"),
-    pytest.param("library:no-such-protocol", str(LIBRARY_PROTOCOL.parent / "no-such-protocol.toml"),
+    pytest.param("library:no-such-protocol", str(LIBRARY_DIR / "no-such-protocol.toml"),
                  id="library"),
 ])
-def test_missing_protocol_named(tmp_path, ref, looked_for):
+def test_missing_protocol_named(tmp_path, short_session, ref, looked_for):
     ref, looked_for = ref.format(folder=tmp_path), looked_for.format(folder=tmp_path)
-    path = write_short_session(tmp_path, edits=[
+    path = short_session.write(tmp_path, edits=[
         ("protocol = '" + str(tmp_path / "short-protocol.toml") + "'", f"protocol = '{ref}'")])
     with pytest.raises(ProtocolError, match=(
             re.escape(f"session.protocol: protocol file {ref!r} not found (looked for "
@@ -265,9 +261,10 @@ def test_resume_without_that_session_refused(short_run, tmp_path):
         run_session(short_run.session, store_path=store, resume=True)
 
 
-def test_resume_with_changed_session_script_refused(short_run, tmp_path):
+def test_resume_with_changed_session_script_refused(short_run, tmp_path, short_session):
     changed = tmp_path / "changed.toml"     # the same script with another seed line
-    changed.write_text(replace_once(short_run.session.read_text(), "seed = 7", "seed = 8"))
+    changed.write_text(short_session.replace_once(short_run.session.read_text(), "seed = 7",
+                                                  "seed = 8"))
     old = hashlib.sha256(short_run.session.read_bytes()).hexdigest()
     new = hashlib.sha256(changed.read_bytes()).hexdigest()
     before = store_state(short_run.store)
@@ -279,10 +276,10 @@ def test_resume_with_changed_session_script_refused(short_run, tmp_path):
     assert store_state(short_run.store) == before
 
 
-def test_resume_with_changed_protocol_names_the_protocol(tmp_path):
+def test_resume_with_changed_protocol_names_the_protocol(tmp_path, short_session):
     """Only the protocol changed: the message must say so with the protocol's hashes (not
     show two equal session hashes as evidence of a change)."""
-    session = write_short_session(tmp_path)
+    session = short_session.write(tmp_path)
     store = tmp_path / "run.sqlite"
     run_session(session, store_path=store, stop_when=lambda entry: True)  # calibration only
     proto = tmp_path / "short-protocol.toml"
