@@ -48,7 +48,7 @@ def report_sections(protocol: dict[str, Any], where: str = "the protocol") -> li
     ------
     AnalysisError
         The protocol has no ``[analysis] report`` key, or the list is not a list of registered
-        section names each listed once (the message names ``handlab.analysis.report[i]``).
+        section names each listed once (the message names ``analysis.report[i]``).
     """
     analysis = protocol.get("analysis", {})
     if not isinstance(analysis, dict) or "report" not in analysis:
@@ -205,7 +205,7 @@ def write_report(store_path: str | Path, out_dir: str | Path, *,
         The store holds no session, or sessions that ran different protocol texts (the message
         names their hashes); the protocol has no ``[analysis] report`` key (and ``sections`` is
         not given); a section name is not registered (the message names
-        ``handlab.analysis.report[i]``, the bad value, the registered names and the nearest one); the
+        ``analysis.report[i]``, the bad value, the registered names and the nearest one); the
         store has no completed trial of the kinds a section reads; a section cannot be
         written from the data.
     sessions.store.StoreError

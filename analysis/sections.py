@@ -274,7 +274,7 @@ def check_report_sections(report: list[str], path: str | Path | None = None) -> 
     ------
     handlab.protocols.errors.ProtocolError
         The list is not a list of strings, names a section that is not registered (the message
-        names ``handlab.analysis.report[i]``, the bad value, the registered names and the nearest
+        names ``analysis.report[i]``, the bad value, the registered names and the nearest
         one), or lists a section twice.
     """
     problem = report_problem(report)

@@ -16,7 +16,7 @@ Layout
 ``models``      trained decoders saved with the session that trained them.
 
 Every time is on the session clock in seconds (``*_s``); wall-clock UTC appears only in
-``handlab.sessions.created_utc`` and never in exports.
+``sessions.created_utc`` and never in exports.
 """
 
 from __future__ import annotations
