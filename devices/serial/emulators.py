@@ -13,7 +13,7 @@ garbage, partial lines), ``split_writes`` (every line written in two pieces), :m
 reset), :meth:`drop_connection` (TCP: the link drops, the device stays) and :meth:`unplug`
 (the port disappears).
 
-Run one by hand: ``python -m devices.serial.emulators soft-glove`` prints the pty path to give
+Run one by hand: ``python -m handlab.devices.serial.emulators soft-glove`` prints the pty path to give
 a driver (or ``handlab devices check``).
 """
 
@@ -326,7 +326,7 @@ EMULATORS: dict[str, type[LineDeviceEmulator]] = {
 
 def main(argv: list[str] | None = None) -> int:
     import argparse
-    ap = argparse.ArgumentParser(prog="python -m devices.serial.emulators",
+    ap = argparse.ArgumentParser(prog="python -m handlab.devices.serial.emulators",
                                  description="Serve an emulated handlab serial device.")
     ap.add_argument("device", choices=sorted(EMULATORS))
     ap.add_argument("--tcp", action="store_true", help="serve on a TCP port, not a pty")

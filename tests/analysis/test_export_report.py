@@ -1,6 +1,6 @@
 """Tidy tables, CSV export and the report of force-level tracking, on a synthetic store.
 
-The store is written with ``sessions.store.Store`` the way the runner writes it: 4 subjects x
+The store is written with ``handlab.sessions.store.Store`` the way the runner writes it: 4 subjects x
 3 objects x 3 force levels, thumb forces built so that every settling time is known exactly
 (the force is outside the +-0.03 N band until ``start + tau`` and inside after it), sim-03's
 box level at 0.6 N never settles, one attempt is aborted by a "crash" and one fails (both are
@@ -790,3 +790,22 @@ def test_a_kind_gets_one_row_builder() -> None:
         register_rows(("no-such-kind", "track-force-levels"), lambda r, a, res: [])
     assert row_kinds() == before                    # nothing registered by the failed call
     assert row_builder("track-force-levels").__name__ == "_force_level_rows"
+
+
+def test_every_metric_a_kind_declares_is_a_column_of_its_rows() -> None:
+    """The metric columns the trial kinds declare (which [analysis] metrics selects) are
+    columns that the kinds' row builders write."""
+    from handlab.analysis import store_io as io
+    from handlab.protocols.kinds import trial_kinds
+
+    written = {"track-force-levels": io.FORCE_LEVEL_COLUMNS + io.FORCE_METRIC_COLUMNS,
+               "reach-target": io.REACH_COLUMNS, "hold-posture": io.HOLD_COLUMNS,
+               "gesture": io.GESTURE_COLUMNS, "motion-pattern-svm": io.PATTERN_COLUMNS,
+               "esf-grasp": io.ESF_COLUMNS,
+               **{k: io.GLOVE_COLUMNS for k in ("estimator-calibration", "grasp-estimate",
+                                                 "reference-force", "aan-grasp")}}
+    for name, cls in trial_kinds().items():
+        for metric, m in cls.metrics.items():
+            assert name in written, f"{name} declares metrics but writes no known columns"
+            missing = [c for c in m.columns if c not in written[name]]
+            assert not missing, f"{name} metric {metric!r}: {missing} are not columns of its rows"

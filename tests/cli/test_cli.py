@@ -1,6 +1,6 @@
-"""The ``handlab`` command line (sessions.cli): exit status, messages, JSON output.
+"""The ``handlab`` command line (handlab.cli): exit status, messages, JSON output.
 
-Commands run in-process through ``sessions.cli.main`` (output captured with capsys); one test
+Commands run in-process through ``handlab.cli.main`` (output captured with capsys); one test
 runs the installed console script to prove the entry point and its exit status.
 """
 

@@ -6,7 +6,7 @@ CoreBluetooth, WinRT). :class:`FakeAir` makes such subclasses bound to a set of 
 armbands, so the driver runs through bleak's real front end (UUID resolution, callback
 wrapping, the disconnected callback) with only the radio replaced.
 
-The simulated armband follows ``myohw.h`` independently of ``devices.myo``: it serves the Myo
+The simulated armband follows ``myohw.h`` independently of ``handlab.devices.myo``: it serves the Myo
 GATT table, parses every command written to it, forgets its modes on every disconnect, and
 streams what its modes and subscriptions ask for. Time is simulated: EMG packets (2 samples)
 are generated every 10 ms and IMU samples every 20 ms of simulated time, each delivered after
