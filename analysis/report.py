@@ -34,6 +34,19 @@ __all__ = ["write_report", "report_sections", "header_blocks", "data_source"]
 logger = logging.getLogger(__name__)
 
 
+def _requested_metrics(protocol: dict[str, Any]) -> list[str] | None:
+    """The stored protocol's ``[analysis] metrics`` as a selection (None: every metric, also
+    for a protocol stored before metric names were checked, see
+    :func:`handlab.analysis.store_io.unrequested_metric_columns`)."""
+    from handlab.protocols.kinds import trial_kinds
+
+    requested = protocol.get("analysis", {}).get("metrics")
+    offered = {name for k in trial_kinds().values() for name in k.metrics}
+    if not isinstance(requested, list) or any(m not in offered for m in requested):
+        return None
+    return requested
+
+
 def report_sections(protocol: dict[str, Any], where: str = "the protocol") -> list[str]:
     """The section names of a parsed protocol's ``[analysis] report`` list, checked.
 
@@ -243,6 +256,9 @@ def write_report(store_path: str | Path, out_dir: str | Path, *,
                 raise AnalysisError(f"{where}: {key}[{i}] = {name!r} reads trials of kind "
                                     f"{expected}, but the store has no completed trial of "
                                     f"{'that kind' if len(section.kinds) == 1 else 'these kinds'}")
+            problem = section.metric_problem(_requested_metrics(protocol), f"{key}[{i}]")
+            if problem is not None:
+                raise AnalysisError(f"{where}: {problem}")
             kinds += [k for k in section.kinds if k not in kinds]
         fig_dir = out / "figures"
         fig_dir.mkdir(parents=True, exist_ok=True)

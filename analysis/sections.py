@@ -128,12 +128,28 @@ class Section:
         The trial kinds whose trials (rows, attempts, streams) the section reads.
     target : str or callable
         ``"package.module:function"``, imported when the section runs, or the function itself.
+    metrics : tuple of str
+        The per-trial metrics (``[analysis] metrics`` names) whose columns the section reads.
     """
 
     name: str
     description: str
     kinds: tuple[str, ...]
     target: str | SectionFunction
+    metrics: tuple[str, ...] = ()
+
+    def metric_problem(self, requested: Any, key: str) -> str | None:
+        """What is wrong when the protocol's ``[analysis] metrics`` is ``requested`` (None:
+        every metric), or None: the section needs a metric the list leaves out."""
+        if not isinstance(requested, list | tuple):
+            return None
+        missing = [m for m in self.metrics if m not in requested]
+        if not missing:
+            return None
+        return (f"{key}: report section {self.name!r} reads the metrics "
+                f"{', '.join(self.metrics)}, but [analysis] metrics does not ask for "
+                f"{', '.join(repr(m) for m in missing)}; add "
+                f"{'it' if len(missing) == 1 else 'them'} to metrics or drop the section")
 
     def load(self) -> SectionFunction:
         """The section function (imports its module on first use)."""
@@ -147,7 +163,7 @@ _SECTIONS: dict[str, Section] = {}
 
 
 def register_section(name: str, *, description: str, kinds: Sequence[str],
-                     target: str | SectionFunction) -> Section:
+                     target: str | SectionFunction, metrics: Sequence[str] = ()) -> Section:
     """Register a report section under ``name`` (once).
 
     Parameters
@@ -161,6 +177,9 @@ def register_section(name: str, *, description: str, kinds: Sequence[str],
     target : str or callable
         ``"package.module:function"`` (imported when the section runs, which keeps this
         registry free of heavy imports) or the section function itself.
+    metrics : sequence of str
+        The per-trial metrics whose columns the section reads (checked against a protocol's
+        ``[analysis] metrics``).
 
     Returns
     -------
@@ -183,7 +202,8 @@ def register_section(name: str, *, description: str, kinds: Sequence[str],
                                     or target.endswith(":")):
         raise AnalysisError(f"report section {name!r}: target must be 'module:function', but "
                             f"got {target!r}")
-    section = Section(name=name, description=description, kinds=tuple(kinds), target=target)
+    section = Section(name=name, description=description, kinds=tuple(kinds), target=target,
+                      metrics=tuple(metrics))
     _SECTIONS[name] = section
     return section
 
@@ -260,7 +280,9 @@ def report_problem(report: Any, key: str = "analysis.report") -> str | None:
     return None
 
 
-def check_report_sections(report: list[str], path: str | Path | None = None) -> None:
+def check_report_sections(report: list[str], path: str | Path | None = None, *,
+                          kinds: Sequence[str] | None = None,
+                          metrics: Sequence[str] | None = None) -> None:
     """Check a protocol's ``[analysis] report`` list (for ``handlab validate``).
 
     Parameters
@@ -269,15 +291,30 @@ def check_report_sections(report: list[str], path: str | Path | None = None) -> 
         The section names, in report order.
     path : str or Path or None
         The protocol file, named in the error.
+    kinds : sequence of str, optional
+        The protocol's trial kinds: each section must read at least one of them.
+    metrics : sequence of str, optional
+        The protocol's ``[analysis] metrics`` (None: every metric): each section's metrics
+        must be among them.
 
     Raises
     ------
     handlab.protocols.errors.ProtocolError
         The list is not a list of strings, names a section that is not registered (the message
         names ``analysis.report[i]``, the bad value, the registered names and the nearest
-        one), or lists a section twice.
+        one), lists a section twice, names a section that reads none of the protocol's trial
+        kinds, or one that reads a metric ``[analysis] metrics`` leaves out.
     """
     problem = report_problem(report)
+    for i, name in enumerate(report if problem is None else ()):
+        section, key = _SECTIONS[name], f"analysis.report[{i}]"
+        if kinds is not None and not set(section.kinds) & set(kinds):
+            problem = (f"{key}: report section {name!r} reads trials of kind "
+                       f"{' or '.join(repr(k) for k in section.kinds)}, which this protocol "
+                       f"does not have (its trial kinds: {', '.join(kinds)})")
+        problem = problem or section.metric_problem(metrics, key)
+        if problem is not None:
+            break
     if problem is not None:
         from handlab.protocols.errors import ProtocolError
 
@@ -292,46 +329,55 @@ register_section(
                 "repeated-measures ANOVA per [analysis] anova entry, a summary and the force "
                 "figures.",
     kinds=("track-force-levels",),
-    target="handlab.analysis.report_force:force_tracking_section")
+    target="handlab.analysis.report_force:force_tracking_section",
+    metrics=("settling-time", "sse", "level-force"))
 register_section(
     "reach-targets",
     description="Target acquisition: metrics per decoder with paired tests across subjects, "
                 "the per-target acquisition map and cursor paths.",
     kinds=("reach-target",),
-    target="handlab.analysis.report_cursor:target_acquisition_section")
+    target="handlab.analysis.report_cursor:target_acquisition_section",
+    metrics=("acquisition-rate", "completion-time", "path-efficiency", "overshoot",
+             "throughput"))
 register_section(
     "posture-balance",
     description="Balance test: the cursor's mean distance from the origin per forearm angle, "
                 "compensation off and on, with paired tests and a figure.",
     kinds=("hold-posture",),
-    target="handlab.analysis.report_cursor:balance_section")
+    target="handlab.analysis.report_cursor:balance_section",
+    metrics=("hold-distance",))
 register_section(
     "glove-assistance",
     description="Assist-as-needed glove: estimator calibration and comparison (RBF vs BP), "
                 "inter-session verification, reference forces and the assisted grasps.",
     kinds=("estimator-calibration", "grasp-estimate", "reference-force", "aan-grasp"),
-    target="handlab.analysis.report_glove:aan_grasp_section")
+    target="handlab.analysis.report_glove:aan_grasp_section",
+    metrics=("mse", "assist-share", "reference-force", "estimated-force"))
 register_section(
     "esf-success-ratios",
     description="Grasp success ratio per object and feedback condition for the healthy and the "
                 "amputee group, per subject, with paired tests across objects.",
     kinds=("esf-grasp",),
-    target="handlab.analysis.report_esf:esf_success_ratios_section")
+    target="handlab.analysis.report_esf:esf_success_ratios_section",
+    metrics=("success-ratio",))
 register_section(
     "gesture-accuracy",
     description="Gesture recognition: methods, the classifier's training and testing accuracy, "
                 "trial and sample accuracy per user and gesture, and the confusion matrix.",
     kinds=("gesture-calibration", "gesture"),
-    target="handlab.analysis.report_gesture:gesture_accuracy_section")
+    target="handlab.analysis.report_gesture:gesture_accuracy_section",
+    metrics=("accuracy", "confusion-matrix"))
 register_section(
     "gripper-commands",
     description="The gripper commands the recognised gestures asked for: sent and held back by "
                 "the rate limit.",
     kinds=("gesture",),
-    target="handlab.analysis.report_gesture:gripper_commands_section")
+    target="handlab.analysis.report_gesture:gripper_commands_section",
+    metrics=("gripper-commands",))
 register_section(
     "motion-patterns",
     description="Motion-pattern SVM: success ratios per pattern in the Table 6 layout, across "
                 "sessions, the grid-searched SVM parameters, figures and success_ratios.csv.",
     kinds=("motion-pattern-svm",),
-    target="handlab.analysis.report_patterns:motion_patterns_section")
+    target="handlab.analysis.report_patterns:motion_patterns_section",
+    metrics=("success-ratio", "svm-parameters"))

@@ -88,11 +88,14 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _check_analysis(loaded: object) -> None:
-    """The protocol's ``[analysis] report`` names registered report sections (the analysis
-    package's registry, which the protocol loader below it cannot see)."""
+    """The protocol's ``[analysis] report`` names registered report sections that read its
+    trial kinds and requested metrics (the analysis package's registry, which the protocol
+    loader below it cannot see)."""
     from handlab.analysis.sections import check_report_sections
 
-    check_report_sections(list(loaded.model.analysis.report), loaded.path)
+    analysis = loaded.model.analysis
+    check_report_sections(list(analysis.report), loaded.path, kinds=loaded.model.trial_kinds(),
+                          metrics=analysis.metrics)
 
 
 def _cmd_validate(args: argparse.Namespace) -> int:

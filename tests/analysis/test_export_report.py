@@ -809,3 +809,15 @@ def test_every_metric_a_kind_declares_is_a_column_of_its_rows() -> None:
             assert name in written, f"{name} declares metrics but writes no known columns"
             missing = [c for c in m.columns if c not in written[name]]
             assert not missing, f"{name} metric {metric!r}: {missing} are not columns of its rows"
+
+
+def test_a_report_needs_the_metrics_its_sections_read(tmp_path: Path) -> None:
+    text = protocol_text().replace('metrics = ["settling-time", "sse", "level-force"]',
+                                   'metrics = ["settling-time", "sse"]')
+    store = build_store(tmp_path / "s.sqlite", subjects=SUBJECTS[:2], level_s=SMALL_LEVEL_S,
+                        text=text)
+    with pytest.raises(AnalysisError, match=re.escape(
+            "analysis.report[0]: report section 'force-tracking' reads the metrics "
+            "settling-time, sse, level-force, but [analysis] metrics does not ask for "
+            "'level-force'; add it to metrics or drop the section")):
+        write_report(store, tmp_path / "rep")

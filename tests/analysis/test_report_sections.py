@@ -130,3 +130,4 @@ def test_decoder_table_uses_the_decoders_of_the_data() -> None:
     two = pd.DataFrame([r for r in rows if r["decoder"] != "nmf"])
     _per, table = decoder_table(two)
     assert list(table.columns) == ["metric", "linear", "svm", "p (t-test)", "p (Wilcoxon)"]
+

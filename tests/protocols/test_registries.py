@@ -198,3 +198,37 @@ def test_validate_does_not_load_the_numerical_stack() -> None:
                          timeout=120)
     assert out.returncode == 0, out.stderr
     assert "LOADED []" in out.stdout, out.stdout
+
+
+def test_validate_checks_report_sections_against_kinds_and_metrics(
+        tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    from handlab.cli import main
+
+    path = _variant(tmp_path, "force-level-tracking.toml",
+                    ('metrics = ["settling-time", "sse", "level-force"]',
+                     'metrics = ["settling-time", "sse"]'))
+    assert main(["validate", str(path)]) == 2
+    assert capsys.readouterr().err == (
+        f"handlab: error: {path}: analysis.report[0]: report section 'force-tracking' reads the "
+        "metrics settling-time, sse, level-force, but [analysis] metrics does not ask for "
+        "'level-force'; add it to metrics or drop the section\n")
+    path = _variant(tmp_path, "force-level-tracking.toml",
+                    ('report = ["force-tracking"]',
+                     'report = ["force-tracking", "reach-targets"]'))
+    assert main(["validate", str(path)]) == 2
+    assert capsys.readouterr().err == (
+        f"handlab: error: {path}: analysis.report[1]: report section 'reach-targets' reads "
+        "trials of kind 'reach-target', which this protocol does not have (its trial kinds: "
+        "synergy-calibration, track-force-levels)\n")
+    path = _variant(tmp_path, "force-level-tracking.toml",
+                    ('report = ["force-tracking"]', 'report = ["force-trackng"]'))
+    assert main(["validate", str(path)]) == 2
+    assert "analysis.report[0]: unknown report section 'force-trackng'" in capsys.readouterr().err
+
+
+def test_validate_says_when_a_session_runs_another_number_of_subjects(
+        capsys: pytest.CaptureFixture) -> None:
+    from handlab.cli import main
+
+    assert main(["validate", str(ROOT / "sessions" / "examples" / "esf-grasp-dry-run.toml")]) == 0
+    assert "   the protocol plans 2 subjects; this session runs 3\n" in capsys.readouterr().out
