@@ -116,3 +116,20 @@ def test_role_limits_of_a_kind_without_limits() -> None:
     with pytest.raises(ProtocolError, match=r"^a 'display' role has no safety limits to set; "
                                             r"got \['x'\]$"):
         role_limits("display", {"x": 1})
+
+
+def test_a_simulated_binding_needs_the_protocols_world(tmp_path, short_session) -> None:
+    path = short_session.write(tmp_path)
+    proto = tmp_path / "short-protocol.toml"
+    text = proto.read_text()
+    sim = '[simulation]                   # the simulated world of dry runs ' \
+          '(handlab.protocols.worlds)\nworld = "tendon-hand"\n'
+    assert text.count(sim) == 1
+    proto.write_text(text.replace(sim, ""))
+    _fails_with(path, "devices.emg: driver 'simulated' needs a simulated world, but protocol "
+                      "'force-level-tracking' has no [simulation] section; bind a real driver or "
+                      "add [simulation] world = \"...\" to the protocol")
+    proto.write_text(text.replace(sim, sim + 'roles = ["emg", "hand", "vibration"]\n'))
+    _fails_with(path, "devices.screen: driver 'simulated' is not available for role 'screen': "
+                      "the protocol's simulated world 'tendon-hand' serves only the roles emg, "
+                      "hand, vibration; bind a real driver")
