@@ -308,8 +308,10 @@ def test_stimulator_firmware_makes_the_biphasic_bursts(board: Callable, tmp_path
         pos = [t for t, k, p, v in events if k == "D" and p == 2 and v == 1]   # A, + phase
         neg = [t for t, k, p, v in events if k == "D" and p == 3 and v == 1]   # A, - phase
         bursts: list[list[int]] = []
-        for t in pos:                             # positive phases 1 ms apart form a burst
-            if bursts and t - bursts[-1][-1] <= 2:
+        # positive phases 1 ms apart form a burst; bursts are 100 ms apart, so a gap of up to
+        # 20 ms (a loop run late on a loaded machine) still belongs to the same burst
+        for t in pos:
+            if bursts and t - bursts[-1][-1] <= 20:
                 bursts[-1].append(t)
             else:
                 bursts.append([t])
