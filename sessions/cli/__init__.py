@@ -13,6 +13,10 @@ import math
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from handlab.protocols.loader import LoadedProtocol
 
 __all__ = ["main", "build_parser"]
 
@@ -87,7 +91,7 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def _check_analysis(loaded: object) -> None:
+def _check_analysis(loaded: LoadedProtocol) -> None:
     """The protocol's ``[analysis] report`` names registered report sections that read its
     trial kinds and requested metrics (the analysis package's registry, which the protocol
     loader below it cannot see)."""
