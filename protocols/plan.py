@@ -18,6 +18,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from .errors import ProtocolError
+
 if TYPE_CHECKING:
     from .schema.protocol import Block, Protocol
 
@@ -56,7 +58,7 @@ def balanced_latin_square(n: int) -> list[list[int]]:
     subjects ``n..2n-1``.
     """
     if n < 1:
-        raise ValueError(f"Latin square order must be >= 1; got {n}")
+        raise ProtocolError(f"Latin square order must be >= 1; got {n}")
     first = [0]
     lo, hi = 1, n - 1
     take_lo = True

@@ -14,6 +14,7 @@ from handlab.devices.sim.drivers import (SimDisplay, SimEmg, SimGlove, SimHand, 
                                          SimVibrationMotors, WorldHolder)
 from handlab.devices.sim.smart_glove import SimGripper, SimSmartGlove
 from handlab.protocols.context import TrialFailed
+from handlab.protocols.errors import ProtocolError
 from handlab.protocols.kinds.esf import esf_grade_table
 from handlab.protocols.schema import (DisplayRole, EmgRole, GloveRole, GripperRole, HandRole,
                                       ImuRole, ProstheticHandRole, SmartGloveRole,
@@ -89,7 +90,7 @@ class SessionRig:
 
     def _world(self) -> World:
         if self.world is None:
-            raise ValueError(f"protocol '{self.protocol.protocol.id}' has no [simulation] "
+            raise ProtocolError(f"protocol '{self.protocol.protocol.id}' has no [simulation] "
                              "world, so its roles cannot be simulated")
         return self.world
 
@@ -168,7 +169,7 @@ class SessionRig:
             return SimGripper(role, h, self._limits(role, GripperLimits()), safe)
         if isinstance(spec, (StimulatorRole, ProstheticHandRole, VibrationMotorsRole)):
             return self._build_esf(role, spec)
-        raise ValueError(f"devices.{role}: no simulated driver for role kind {spec.kind!r}")
+        raise ProtocolError(f"devices.{role}: no simulated driver for role kind {spec.kind!r}")
 
     def _build_esf(self, role: str, spec: Any) -> Device:
         """Simulated stimulator, prosthetic hand and vibration motors of the ESF study."""

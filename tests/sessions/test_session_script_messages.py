@@ -133,3 +133,18 @@ def test_a_simulated_binding_needs_the_protocols_world(tmp_path, short_session) 
     _fails_with(path, "devices.screen: driver 'simulated' is not available for role 'screen': "
                       "the protocol's simulated world 'tendon-hand' serves only the roles emg, "
                       "hand, vibration; bind a real driver")
+
+
+def test_a_rig_without_a_world_says_so(library_dir) -> None:
+    from handlab.protocols.loader import parse_protocol, read_toml
+    from handlab.sessions.rig import SessionRig
+
+    data, text = read_toml(library_dir / "force-level-tracking.toml")
+    data.pop("simulation")
+    model = parse_protocol(data, text, "p.toml").model
+    rig = SessionRig.__new__(SessionRig)          # only the world lookup is exercised
+    rig.protocol, rig.world = model, None
+    with pytest.raises(ProtocolError, match=re.escape(
+            "protocol 'force-level-tracking' has no [simulation] world, so its roles cannot be "
+            "simulated")):
+        rig.cohort(["sim-01"], 0)
