@@ -20,6 +20,43 @@ if TYPE_CHECKING:
 
 __all__ = ["main", "build_parser"]
 
+#: Seeds are stored as SQLite integers (signed 64-bit).
+_SEED_MAX = 2**63 - 1
+
+
+def _seed(text: str) -> int:
+    """``--seed``: a whole number from 0 to 2**63 - 1."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number from 0 to {_SEED_MAX}; "
+                                         f"got {text!r}") from None
+    if not 0 <= value <= _SEED_MAX:
+        raise argparse.ArgumentTypeError(f"expected a whole number from 0 to {_SEED_MAX}; "
+                                         f"got {text}")
+    return value
+
+
+def _seconds(text: str) -> float:
+    """A duration option: a finite number of seconds above 0, at most an hour."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and 0 < value <= 3600):
+        raise argparse.ArgumentTypeError(f"expected a number of seconds above 0 and at most "
+                                         f"3600; got {text!r}")
+    return value
+
+
+def _folder(option: str, path: Path | None) -> None:
+    """An output folder option must not name an existing file."""
+    if path is not None and path.exists() and not path.is_dir():
+        from handlab.protocols.errors import ProtocolError
+
+        raise ProtocolError(f"{option} {str(path)!r} is a file; expected a folder (existing or "
+                            "new) for the output")
+
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
@@ -34,7 +71,8 @@ def build_parser() -> argparse.ArgumentParser:
     r = sub.add_parser("run", help="run (or resume) a session script")
     r.add_argument("session", type=Path)
     r.add_argument("--store", type=Path, help="SQLite store (default: handlab-data/<study>.sqlite)")
-    r.add_argument("--seed", type=int, help="override the session's seed (new sessions only)")
+    r.add_argument("--seed", type=_seed,
+                   help="override the session's seed (new sessions only; 0 to 2**63 - 1)")
     r.add_argument("--resume", action="store_true",
                    help="finish an interrupted session without repeating completed trials")
     r.add_argument("--report", type=Path, metavar="DIR",
@@ -77,7 +115,7 @@ def build_parser() -> argparse.ArgumentParser:
     dv = sub.add_parser("devices", help="find the devices attached to this computer")
     dvsub = dv.add_subparsers(dest="devices_command", required=True, metavar="ACTION")
     sc = dvsub.add_parser("scan", help="Myo armbands in Bluetooth range and serial ports")
-    sc.add_argument("--timeout", type=float, default=5.0, help="BLE scan time (s)")
+    sc.add_argument("--timeout", type=_seconds, default=5.0, help="BLE scan time (s)")
     sc.add_argument("--json", action="store_true")
     ck = dvsub.add_parser("check", help="open every device a session script binds, stream a "
                           "few seconds, report rates, gaps, battery and actuator answers")
@@ -138,6 +176,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from handlab.sessions.runner import run_session
     from handlab.sessions.schema import load_session
 
+    _folder("--report", args.report)
     _check_analysis(load_session(args.session).protocol)   # before an hour of trials
     say = None if args.quiet else (lambda m: print(m, flush=True))
     summary = run_session(args.session, store_path=args.store, seed=args.seed,
@@ -156,6 +195,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
 def _cmd_report(args: argparse.Namespace) -> int:
     from handlab.analysis.report import write_report
 
+    _folder("--out", args.out)
     print(f"report: {write_report(args.store, args.out, sections=args.sections)}")
     return 0
 
@@ -163,6 +203,7 @@ def _cmd_report(args: argparse.Namespace) -> int:
 def _cmd_export(args: argparse.Namespace) -> int:
     from handlab.analysis.export import export_csv
 
+    _folder("--out", args.out)
     files = export_csv(args.store, args.out, sep="\t" if args.format == "tsv" else ",",
                        overwrite=args.overwrite)
     print(f"exported {len(files)} files to {args.out}")

@@ -296,3 +296,38 @@ def test_console_script_exit_status(tmp_path, short_session, ok):
     else:
         assert res.returncode == 2 and res.stdout == ""
         assert_clean_error(res.stderr, f"{path}: controller.gama: unknown key 'gama'")
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["run", "x.toml", "--seed", "9223372036854775808"],
+     "argument --seed: expected a whole number from 0 to 9223372036854775807; got "
+     "9223372036854775808"),
+    (["run", "x.toml", "--seed", "-1"],
+     "argument --seed: expected a whole number from 0 to 9223372036854775807; got -1"),
+    (["run", "x.toml", "--seed", "1.5"],
+     "argument --seed: expected a whole number from 0 to 9223372036854775807; got '1.5'"),
+    (["devices", "scan", "--timeout", "-1"],
+     "argument --timeout: expected a number of seconds above 0 and at most 3600; got '-1'"),
+    (["devices", "scan", "--timeout", "inf"],
+     "argument --timeout: expected a number of seconds above 0 and at most 3600; got 'inf'"),
+    (["devices", "scan", "--timeout", "nan"],
+     "argument --timeout: expected a number of seconds above 0 and at most 3600; got 'nan'"),
+])
+def test_options_out_of_range_are_refused(capsys, argv, message):
+    with pytest.raises(SystemExit) as info:
+        main(argv)
+    assert info.value.code == 2
+    assert capsys.readouterr().err.splitlines()[-1].endswith(f"error: {message}")
+
+
+def test_output_folder_that_is_a_file(capsys, run_store, tmp_path):
+    _, store = run_store
+    target = tmp_path / "a-file"
+    target.write_text("not a folder")
+    for argv in (["report", str(store), "--out", str(target)],
+                 ["export", str(store), "--format", "csv", "--out", str(target)]):
+        assert main(argv) == 2
+        assert capsys.readouterr().err == (f"handlab: error: --out {str(target)!r} is a file; "
+                                           "expected a folder (existing or new) for the "
+                                           "output\n")
+    assert target.read_text() == "not a folder"
