@@ -26,25 +26,13 @@ from handlab.analysis.errors import AnalysisError
 from handlab.analysis.render import Block, heading, paragraph, render_html, render_md
 from handlab.analysis.sections import (ReportContext, get_section, report_problem, run_section,
                                        section_names)
-from handlab.analysis.store_io import attempts_table, session_protocol, trials_table
+from handlab.analysis.store_io import (attempts_table, requested_metrics, session_protocol,
+                                       trials_table)
 from handlab.sessions.store import StoreReader
 
 __all__ = ["write_report", "report_sections", "header_blocks", "data_source"]
 
 logger = logging.getLogger(__name__)
-
-
-def _requested_metrics(protocol: dict[str, Any]) -> list[str] | None:
-    """The stored protocol's ``[analysis] metrics`` as a selection (None: every metric, also
-    for a protocol stored before metric names were checked, see
-    :func:`handlab.analysis.store_io.unrequested_metric_columns`)."""
-    from handlab.protocols.kinds import trial_kinds
-
-    requested = protocol.get("analysis", {}).get("metrics")
-    offered = {name for k in trial_kinds().values() for name in k.metrics}
-    if not isinstance(requested, list) or any(m not in offered for m in requested):
-        return None
-    return requested
 
 
 def report_sections(protocol: dict[str, Any], where: str = "the protocol") -> list[str]:
@@ -249,6 +237,7 @@ def write_report(store_path: str | Path, out_dir: str | Path, *,
         key = "analysis.report" if sections is None else "sections"
         completed_kinds = {a["kind"] for a in reader.attempts(status="completed")}
         kinds: list[str] = []
+        requested = requested_metrics(protocol)
         for i, name in enumerate(names):
             section = get_section(name, f"{key}[{i}]")
             if not completed_kinds & set(section.kinds):
@@ -256,7 +245,7 @@ def write_report(store_path: str | Path, out_dir: str | Path, *,
                 raise AnalysisError(f"{where}: {key}[{i}] = {name!r} reads trials of kind "
                                     f"{expected}, but the store has no completed trial of "
                                     f"{'that kind' if len(section.kinds) == 1 else 'these kinds'}")
-            problem = section.metric_problem(_requested_metrics(protocol), f"{key}[{i}]")
+            problem = section.metric_problem(requested, f"{key}[{i}]")
             if problem is not None:
                 raise AnalysisError(f"{where}: {problem}")
             kinds += [k for k in section.kinds if k not in kinds]

@@ -25,7 +25,7 @@ from handlab.analysis.errors import AnalysisError
 from handlab.analysis.force_tracking import force_magnitude, level_metrics
 from handlab.sessions.store import StoreReader
 
-__all__ = ["unrequested_metric_columns", "trials_table", "attempts_table", "force_trace", "session_protocol",
+__all__ = ["requested_metrics", "unrequested_metric_columns", "trials_table", "attempts_table", "force_trace", "session_protocol",
            "register_rows", "row_builder", "row_kinds", "stored_rows", "RowBuilder",
            "TRIAL_COLUMNS", "ATTEMPT_COLUMNS", "FORCE_LEVEL_COLUMNS", "FORCE_METRIC_COLUMNS",
            "REACH_COLUMNS", "HOLD_COLUMNS", "GLOVE_COLUMNS", "GESTURE_COLUMNS",
@@ -355,24 +355,33 @@ def _as_stored(reader: StoreReader, attempt: dict[str, Any],
     return [_without_conditions(dict(res), attempt) for res in results]
 
 
-def unrequested_metric_columns(protocol: dict[str, Any], kind: str) -> frozenset[str]:
-    """The columns of the metrics of trial kind ``kind`` that the protocol's ``[analysis]
-    metrics`` does not ask for; a column that also belongs to a requested metric is kept.
-
-    None are dropped when the key is left out, for a kind that declares no metrics, and for a
-    protocol stored before metric names were checked (one naming something no trial kind
-    offers: its list cannot be read as a selection)."""
+def requested_metrics(protocol: dict[str, Any]) -> list[str] | None:
+    """A stored protocol's ``[analysis] metrics`` as a selection of metrics, or None for every
+    metric: when the key is left out, and for a protocol stored before metric names were
+    checked (one naming something no trial kind offers: its list cannot be read as a
+    selection)."""
     from handlab.protocols.kinds import trial_kinds
 
     requested = protocol.get("analysis", {}).get("metrics")
-    kinds = trial_kinds()
-    cls = kinds.get(kind)
-    if not isinstance(requested, list) or cls is None:
-        return frozenset()
-    offered = {name for k in kinds.values() for name in k.metrics}
+    if not isinstance(requested, list):
+        return None
+    offered = {name for k in trial_kinds().values() for name in k.metrics}
     if any(name not in offered for name in requested):
         logger.info("the stored protocol's [analysis] metrics %s name metrics no trial kind "
                     "offers; every metric column is kept", requested)
+        return None
+    return requested
+
+
+def unrequested_metric_columns(protocol: dict[str, Any], kind: str) -> frozenset[str]:
+    """The columns of the metrics of trial kind ``kind`` that the protocol's ``[analysis]
+    metrics`` does not ask for (:func:`requested_metrics`); a column that also belongs to a
+    requested metric is kept. None for a kind that declares no metrics."""
+    from handlab.protocols.kinds import trial_kinds
+
+    requested = requested_metrics(protocol)
+    cls = trial_kinds().get(kind)
+    if requested is None or cls is None:
         return frozenset()
     keep = {c for name, m in cls.metrics.items() if name in requested for c in m.columns}
     return frozenset(c for name, m in cls.metrics.items() if name not in requested
