@@ -34,6 +34,7 @@ import numpy as np
 import pandas as pd
 
 from handlab.analysis.errors import AnalysisError
+from handlab.analysis.outputs import atomic_output
 from handlab.analysis.store_io import attempts_table, trials_table
 from handlab.sessions.store import StoreReader, StreamData
 
@@ -63,9 +64,11 @@ def export_csv(store_path: str | Path, out_dir: str | Path, *, sep: str = ",",
         Field separator: ``","`` writes ``.csv`` files, ``"\\t"`` writes ``.tsv`` files
         (``handlab export --format tsv``).
     overwrite : bool, default False
-        Replace an earlier export in ``out_dir``. Without it an existing non-empty
-        ``trials.csv`` (``trials.tsv``) is an error. With it, stream files of an earlier export
-        that this store no longer produces are removed, so the folder mirrors the store.
+        Replace a finished export in ``out_dir`` (as a whole: the folder then mirrors the
+        store). Without it a finished export there is an error. The export is written into a
+        temporary folder beside ``out_dir`` and renamed into place when complete, with a
+        manifest of its files (:mod:`handlab.analysis.outputs`): a killed export leaves no folder
+        that looks finished.
 
     Returns
     -------
@@ -75,8 +78,9 @@ def export_csv(store_path: str | Path, out_dir: str | Path, *, sep: str = ",",
     Raises
     ------
     AnalysisError
-        Bad ``sep``; an earlier export is present and ``overwrite`` is False; a session or
-        subject name that is not safe as a folder name.
+        Bad ``sep``; a finished export is present and ``overwrite`` is False; ``out_dir`` is
+        a file or a non-empty folder that is not an export; a session or subject name that is
+        not safe as a folder name.
     sessions.store.StoreError
         The store cannot be opened.
     """
@@ -84,34 +88,36 @@ def export_csv(store_path: str | Path, out_dir: str | Path, *, sep: str = ",",
         raise AnalysisError(f"Invalid value for the 'sep' parameter. Allowed values are ',' (csv) "
                             f"and '\\t' (tsv), but got {sep!r} instead.")
     ext = _SEPARATORS[sep]
-    out = Path(out_dir)
-    trials_path = out / f"trials.{ext}"
-    if trials_path.is_file() and trials_path.stat().st_size > 0 and not overwrite:
-        raise AnalysisError(f"{str(trials_path)!r} already exists and is not empty; export into "
-                            "an empty folder, or pass overwrite=True (handlab export --overwrite) "
-                            "to replace the earlier export")
-    out.mkdir(parents=True, exist_ok=True)
+    target = Path(out_dir)
+    with StoreReader(store_path) as reader, \
+            atomic_output(target, kind="export", overwrite=overwrite,
+                          option="overwrite=True (handlab export --overwrite)") as out:
+        written = _export(reader, out, sep, ext)
+    logger.info("exported %d files from %s to %s", len(written), store_path, target)
+    return [target / p.relative_to(out) for p in written]
+
+
+def _export(reader: StoreReader, out: Path, sep: str, ext: str) -> list[Path]:
+    """Write the tables and streams of the store into the (new, empty) folder ``out``."""
     written: list[Path] = []
-    with StoreReader(store_path) as reader:
-        trials = trials_table(reader)
-        attempts = attempts_table(reader)
-        _write_table(trials, trials_path, sep)
-        written.append(trials_path)
-        attempts_path = out / f"attempts.{ext}"
-        _write_table(attempts, attempts_path, sep)
-        written.append(attempts_path)
-        for att in reader.attempts():
-            folder = out / "streams" / _safe("session", att["session"]) / _safe(
-                "subject", att["subject"])
-            for stream in reader.iter_streams(att["id"]):
-                name = (f"{att['plan_index']:03d}-{att['attempt']}-{_safe('kind', att['kind'])}-"
-                        f"{_safe('stream', stream.name)}.{ext}.gz")
-                path = folder / name
-                path.parent.mkdir(parents=True, exist_ok=True)
-                _write_stream(stream, path, sep)
-                written.append(path)
-    _remove_stale(out / "streams", set(written), ext, remove=overwrite)
-    logger.info("exported %d files from %s to %s", len(written), store_path, out)
+    trials_path = out / f"trials.{ext}"
+    trials = trials_table(reader)
+    attempts = attempts_table(reader)
+    _write_table(trials, trials_path, sep)
+    written.append(trials_path)
+    attempts_path = out / f"attempts.{ext}"
+    _write_table(attempts, attempts_path, sep)
+    written.append(attempts_path)
+    for att in reader.attempts():
+        folder = out / "streams" / _safe("session", att["session"]) / _safe(
+            "subject", att["subject"])
+        for stream in reader.iter_streams(att["id"]):
+            name = (f"{att['plan_index']:03d}-{att['attempt']}-{_safe('kind', att['kind'])}-"
+                    f"{_safe('stream', stream.name)}.{ext}.gz")
+            path = folder / name
+            path.parent.mkdir(parents=True, exist_ok=True)
+            _write_stream(stream, path, sep)
+            written.append(path)
     return written
 
 
@@ -159,18 +165,3 @@ def _write_stream(stream: StreamData, path: Path, sep: str) -> None:
                 db = data[start:start + _BLOCK_ROWS].tolist()
                 text = "".join([fmt % (ti, *row) + "\n" for ti, row in zip(tb, db)])
                 gz.write(text.encode("utf-8"))
-
-
-def _remove_stale(streams_dir: Path, keep: set[Path], ext: str, *, remove: bool) -> None:
-    """Remove (``remove``) or report stream files that this export did not write."""
-    if not streams_dir.is_dir():
-        return
-    stale = [p for p in sorted(streams_dir.rglob(f"*.{ext}.gz")) if p not in keep]
-    for path in stale:
-        if remove:
-            logger.info("removing %s: not part of this export", path)
-            path.unlink()
-    if stale and not remove:
-        logger.warning("%d stream file(s) under %s are not part of this export (e.g. %s); "
-                       "export into an empty folder or pass overwrite=True to remove them",
-                       len(stale), streams_dir, stale[0])

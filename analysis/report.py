@@ -23,6 +23,7 @@ from typing import Any
 import pandas as pd
 
 from handlab.analysis.errors import AnalysisError
+from handlab.analysis.outputs import atomic_output
 from handlab.analysis.render import Block, heading, paragraph, render_html, render_md
 from handlab.analysis.sections import (ReportContext, get_section, report_problem, run_section,
                                        section_names)
@@ -189,8 +190,9 @@ def write_report(store_path: str | Path, out_dir: str | Path, *,
     store_path : str or Path
         The study's SQLite store (opened read-only).
     out_dir : str or Path
-        Folder for the report; created when missing. Existing report files and figures in it
-        are replaced.
+        Folder for the report; created when missing. The report is written beside it and
+        renamed into place when complete (:func:`~handlab.analysis.outputs.atomic_output`): an
+        earlier report there is replaced as a whole, a folder holding anything else is refused.
     sections : sequence of str, optional
         The sections to write instead of the stored protocol's ``[analysis] report`` list (for
         a store whose protocol has none, or to write part of a report).
@@ -218,8 +220,9 @@ def write_report(store_path: str | Path, out_dir: str | Path, *,
     the listed order. The protocol id never selects anything: a protocol copied under another
     id gets the same report.
     """
-    out = Path(out_dir)
-    with StoreReader(store_path) as reader:
+    target = Path(out_dir)
+    with StoreReader(store_path) as reader, \
+            atomic_output(target, kind="report", overwrite=True) as out:
         all_sessions = reader.sessions()
         if not all_sessions:
             raise AnalysisError(f"store {str(store_path)!r} holds no session; run one first")
@@ -258,8 +261,9 @@ def write_report(store_path: str | Path, out_dir: str | Path, *,
         blocks = header_blocks(ctx, kinds)
         for name in names:
             blocks += run_section(name, ctx)
-    html_path = out / "report.html"
-    html_path.write_text(render_html(blocks, f"handlab report: {pid}"), encoding="utf-8")
-    (out / "report.md").write_text(render_md(blocks), encoding="utf-8")
+        (out / "report.html").write_text(render_html(blocks, f"handlab report: {pid}"),
+                                         encoding="utf-8")
+        (out / "report.md").write_text(render_md(blocks), encoding="utf-8")
+    html_path = target / "report.html"
     logger.info("report of %s (sections %s) written to %s", pid, names, html_path)
     return html_path

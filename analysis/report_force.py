@@ -286,7 +286,9 @@ def _run_anova(trials: pd.DataFrame, spec: dict[str, Any], design: _Design,
     data[_FACTOR_NAMES["object"]] = pd.Categorical(data[_FACTOR_NAMES["object"]],
                                                    categories=design.objects, ordered=True)
     try:
-        table = rm_anova(data, dv=dv, subject="subject", within=names, missing="listwise")
+        # several repetitions of an object x level are averaged, and the report's notes say so
+        table = rm_anova(data, dv=dv, subject="subject", within=names, missing="listwise",
+                         aggregate="mean")
     except StatsError as exc:
         logger.warning("%s ANOVA not run: %s", label, exc)
         blocks.append(_p(f"The {short} ANOVA cannot be run: {exc}."))

@@ -18,7 +18,8 @@ from scipy import stats
 
 from handlab.analysis.errors import AnalysisError
 
-__all__ = ["RM_ANOVA_COLUMNS", "MissingCellsError", "StatsError", "paired_tests", "rm_anova"]
+__all__ = ["RM_ANOVA_COLUMNS", "DuplicateRowsError", "MissingCellsError", "StatsError",
+           "paired_tests", "rm_anova"]
 
 RM_ANOVA_COLUMNS: tuple[str, ...] = (
     "effect", "F", "df1", "df2", "p_unc", "eps_gg", "p_gg", "eps_hf", "p_hf",
@@ -44,6 +45,20 @@ class MissingCellsError(StatsError):
     Raised by :func:`rm_anova` with ``missing="error"``; the message names the subjects with
     missing cells and says how to go on (fill them in, or ``missing="listwise"``).
     """
+
+
+class DuplicateRowsError(StatsError):
+    """Several rows of a long table hold the same subject x cell.
+
+    Raised by :func:`rm_anova` with ``aggregate="error"`` (the default): a duplicated row is
+    almost always a data-entry or merge error. The message names the subject x cell
+    combinations and their rows and says how to go on (remove them, or aggregate them with
+    ``aggregate="mean"`` or ``"median"``).
+    """
+
+
+#: How several rows of one subject x cell may be combined (``aggregate``).
+AGGREGATES = ("error", "mean", "median")
 
 
 def _helmert(k: int) -> np.ndarray:
@@ -102,20 +117,31 @@ def _check_input(data: pd.DataFrame, dv: str, subject: str, within: list[str], m
 
 
 def _cell_means(
-    data: pd.DataFrame, dv: str, subject: str, within: list[str], missing: str
+    data: pd.DataFrame, dv: str, subject: str, within: list[str], missing: str,
+    aggregate: str = "error",
 ) -> tuple[np.ndarray, list, list[str]]:
-    """Per-subject cell means (n_subjects, n_cells), first factor slowest; excluded ids; notes."""
+    """Per-subject cell values (n_subjects, n_cells), first factor slowest; excluded ids; notes.
+
+    One row per subject x cell gives its value; several rows are an error
+    (``aggregate="error"``) or are combined by their mean or median (missing values ignored).
+    """
     levels = [_levels(data[w]) for w in within]
     subjects = _levels(data[subject])
     notes: list[str] = []
     keys = [subject, *within]
-    sizes = data.groupby(keys, observed=True)[dv].size()
+    groups = data.groupby(keys, observed=True)[dv]
+    sizes = groups.size()
     if (sizes > 1).any():
+        n_dup = int((sizes > 1).sum())
+        if aggregate == "error":
+            raise DuplicateRowsError(_duplicates_message(data, keys, sizes))
+        verb = "averaged" if aggregate == "mean" else "replaced by their median"
         notes.append(
-            f"{int((sizes > 1).sum())} subject x cell combinations had several rows (up to "
-            f"{int(sizes.max())}); their {dv!r} values were averaged (missing values ignored)."
+            f"{n_dup} subject x cell combinations had several rows (up to "
+            f"{int(sizes.max())}); their {dv!r} values were {verb} (aggregate={aggregate!r}; "
+            "missing values ignored)."
         )
-    means = data.groupby(keys, observed=True)[dv].mean()
+    means = groups.mean() if aggregate != "median" else groups.median()
     full = pd.MultiIndex.from_product([subjects, *levels], names=keys)
     cells = pd.MultiIndex.from_product(levels) if len(levels) > 1 else pd.Index(levels[0])
     wide = means.reindex(full).unstack(within).reindex(index=subjects, columns=cells)
@@ -145,6 +171,24 @@ def _cell_means(
         why = f" after excluding {len(incomplete)} incomplete" if incomplete else ""
         raise StatsError(f"need at least 2 subjects with complete data, got {len(wide)}{why}")
     return wide.to_numpy(dtype=float), incomplete, notes
+
+
+def _duplicates_message(data: pd.DataFrame, keys: list[str], sizes: pd.Series) -> str:
+    """Name the duplicated subject x cell combinations (up to 10) and their rows' index labels."""
+    dup = sizes[sizes > 1]
+    rows = data.groupby(keys, observed=True).indices
+    parts = []
+    for key in dup.index[:10]:
+        key = key if isinstance(key, tuple) else (key,)
+        cell = ", ".join(f"{k}={v}" for k, v in zip(keys, key))
+        labels = [data.index[i] for i in rows[key if len(key) > 1 else key[0]]]
+        parts.append(f"{cell} (rows {', '.join(map(str, labels[:6]))}"
+                     + (", ..." if len(labels) > 6 else "") + ")")
+    more = f" and {len(dup) - 10} more" if len(dup) > 10 else ""
+    return (f"{len(dup)} subject x cell combinations have several rows: " + "; ".join(parts)
+            + more + ". A repeated-measures ANOVA takes one value per subject and cell: remove "
+            "the duplicated rows, or pass aggregate='mean' or aggregate='median' to combine "
+            "them.")
 
 
 def _sphericity(sspe: np.ndarray, n: int, n_cells: int) -> dict:
@@ -209,14 +253,14 @@ def rm_anova(
     within: str | Sequence[str],
     *,
     missing: Literal["error", "listwise"] = "error",
+    aggregate: Literal["error", "mean", "median"] = "error",
 ) -> pd.DataFrame:
     """One-way or two-way fully within-subject repeated-measures ANOVA with sphericity tests.
 
     Parameters
     ----------
     data : pandas.DataFrame
-        Long format: one row per subject x cell. Several rows for the same subject x cell
-        are averaged (noted in ``attrs["notes"]``).
+        Long format: one row per subject x cell (see ``aggregate`` for several).
     dv : str
         Numeric dependent-variable column.
     subject : str
@@ -226,13 +270,19 @@ def rm_anova(
     missing : {"error", "listwise"}, default "error"
         What to do with subjects lacking a value in some cell (no row, or a NaN dv):
         raise :class:`MissingCellsError` naming them, or drop them (listwise deletion).
+    aggregate : {"error", "mean", "median"}, default "error"
+        What to do with several rows of the same subject x cell: raise
+        :class:`DuplicateRowsError` naming them (a duplicated row is almost always a
+        data-entry or merge error), or combine their values by the mean or the median
+        (missing values ignored; stated in ``attrs["notes"]``).
 
     Returns
     -------
     pandas.DataFrame
         One row per effect (``A``; or ``A``, ``B``, ``"A * B"``) with the columns of
         :data:`RM_ANOVA_COLUMNS`. ``attrs`` holds ``n_subjects`` (used), ``excluded_subjects``
-        (list of ids), ``notes`` (list of sentences) and ``levels`` (factor -> levels).
+        (list of ids), ``notes`` (list of sentences), ``levels`` (factor -> levels) and
+        ``aggregated`` (True when several rows of a subject x cell were combined).
 
     Raises
     ------
@@ -241,6 +291,8 @@ def rm_anova(
         effect without error variance.
     MissingCellsError
         Incomplete subjects with ``missing="error"``.
+    DuplicateRowsError
+        Several rows of one subject x cell with ``aggregate="error"``.
 
     Notes
     -----
@@ -265,7 +317,11 @@ def rm_anova(
     """
     within = [within] if isinstance(within, str) else list(within)
     _check_input(data, dv, subject, within, missing)
-    Y, excluded, notes = _cell_means(data, dv, subject, within, missing)
+    if aggregate not in AGGREGATES:
+        raise StatsError(f"aggregate={aggregate!r} is not valid; expected 'error', 'mean' or "
+                         "'median'")
+    Y, excluded, notes = _cell_means(data, dv, subject, within, missing, aggregate)
+    aggregated = bool((data.groupby([subject, *within], observed=True)[dv].size() > 1).any())
     ks = [len(_levels(data[w])) for w in within]
     if len(within) == 1:
         effects = [(within[0], _helmert(ks[0]))]
@@ -276,6 +332,7 @@ def rm_anova(
                    (f"{a} * {b}", np.kron(_helmert(ka), _helmert(kb)))]
     table = pd.DataFrame([_effect(name, Y, C) for name, C in effects], columns=list(RM_ANOVA_COLUMNS))
     table.attrs.update(n_subjects=Y.shape[0], excluded_subjects=list(excluded), notes=notes,
+                       aggregated=aggregated,
                        levels={w: _levels(data[w]) for w in within})
     return table
 

@@ -101,6 +101,10 @@ def build_parser() -> argparse.ArgumentParser:
     a.add_argument("--within", required=True, nargs="+", metavar="FACTOR")
     a.add_argument("--listwise", action="store_true",
                    help="drop subjects with missing cells (reported in the output)")
+    a.add_argument("--aggregate", choices=("mean", "median"),
+                   help="combine several rows of one subject x cell by their mean or median "
+                        "(without it they are an error: a duplicated row is usually a "
+                        "data-entry mistake)")
     a.add_argument("--json", action="store_true")
 
     d = sub.add_parser("datasets", help="evaluate decoders on public EMG data sets")
@@ -222,12 +226,16 @@ def _cmd_stats(args: argparse.Namespace) -> int:
         raise StatsError(f"{path}: file not found") from None
     except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as exc:
         raise StatsError(f"{path}: not a readable CSV table ({exc})") from None
+    table.index = range(2, len(table) + 2)   # a row's index label is its line in the file
     try:
         res = rm_anova(table, dv=args.dv, subject=args.subject, within=args.within,
-                       missing="listwise" if args.listwise else "error")
+                       missing="listwise" if args.listwise else "error",
+                       aggregate=args.aggregate or "error")
     except StatsError as exc:  # name the command-line option, not the Python argument
-        raise StatsError(f"{path}: " + str(exc).replace("missing='listwise'", "--listwise")
-                         ) from None
+        text = (str(exc).replace("missing='listwise'", "--listwise")
+                .replace("aggregate='mean' or aggregate='median'", "--aggregate mean|median")
+                .replace("(rows ", "(lines "))
+        raise StatsError(f"{path}: {text}") from None
     cols = ["effect", "F", "df1", "df2", "p_unc", "eps_gg", "p_gg", "eps_hf", "p_hf",
             "mauchly_w", "mauchly_chi2", "mauchly_df", "mauchly_p"]
 
@@ -241,6 +249,7 @@ def _cmd_stats(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps({"dv": args.dv, "subject": args.subject, "within": args.within,
                           "n_subjects": res.attrs.get("n_subjects"),
+                          "aggregate": args.aggregate if res.attrs.get("aggregated") else None,
                           "excluded_subjects": res.attrs.get("excluded_subjects", []),
                           "notes": res.attrs.get("notes", []), "effects": records}, indent=2))
     else:
@@ -370,6 +379,24 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (HandlabError, ValueError) as exc:  # analysis, statistics, models: bad input
         print(f"handlab: error: {exc}", file=sys.stderr)
         return 2
+    except OSError as exc:   # the file system refused: full disk, read-only folder, ...
+        print(f"handlab: error: {_os_error(exc)}", file=sys.stderr)
+        return 1
+
+
+def _os_error(exc: OSError) -> str:
+    """One line for a file-system error: what failed, on which path, and what to do."""
+    import errno
+
+    what = exc.strerror or exc.__class__.__name__
+    where = f" on {str(exc.filename)!r}" if exc.filename else ""
+    hint = {errno.ENOSPC: "free some space or write elsewhere; nothing committed was lost",
+            errno.EDQUOT: "free some space or write elsewhere; nothing committed was lost",
+            errno.EACCES: "choose a folder you can write to",
+            errno.EPERM: "choose a folder you can write to",
+            errno.EROFS: "the file system is read-only; write elsewhere"}.get(
+        exc.errno, "check the path and try again")
+    return f"{what}{where}: {hint}"
 
 
 if __name__ == "__main__":  # pragma: no cover

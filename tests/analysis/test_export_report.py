@@ -25,6 +25,7 @@ import pytest
 
 from handlab.analysis.errors import AnalysisError
 from handlab.analysis.export import export_csv
+from handlab.analysis.outputs import MANIFEST, check_output
 from handlab.analysis.report import write_report
 from handlab.analysis.store_io import attempts_table, force_trace, trials_table
 from handlab.protocols import LIBRARY_DIR
@@ -400,9 +401,9 @@ def test_export_writes_tables_and_streams_reproducibly(small_store: Path, export
     folder, files = exported
     export_csv(small_store, tmp_path)
     a, b = _all_files(folder), _all_files(tmp_path)
-    assert sorted(a) == sorted(p.relative_to(folder).as_posix() for p in files)
-    assert len(a) == 2 + 12 * 4
-    assert a == b                                   # byte for byte, .csv.gz included
+    assert sorted(a) == sorted([MANIFEST] + [p.relative_to(folder).as_posix() for p in files])
+    assert len(a) == 1 + 2 + 12 * 4
+    assert a == b                           # byte for byte, .csv.gz and the manifest included
     lines = a["trials.csv"].decode().splitlines()
     assert lines[0].split(",") == EXPECTED_TRIAL_COLUMNS
     assert len(lines) == 37
@@ -443,17 +444,19 @@ def test_exported_streams_read_back_to_the_stored_numbers(small_store: Path,
 
 
 def test_export_refuses_to_overwrite_unless_asked(small_store: Path, tmp_path: Path) -> None:
-    export_csv(small_store, tmp_path)
-    stale = tmp_path / "streams" / SESSION / "sim-09" / "001-1-track-force-levels-emg.csv.gz"
+    out = tmp_path / "export"
+    export_csv(small_store, out)
+    stale = out / "streams" / SESSION / "sim-09" / "001-1-track-force-levels-emg.csv.gz"
     stale.parent.mkdir(parents=True)
     stale.write_bytes(b"old")
-    with pytest.raises(AnalysisError, match=r"trials\.csv' already exists and is not empty; "
-                                            r"export into an empty folder, or pass "
+    with pytest.raises(AnalysisError, match=r"export' already holds a finished export; write "
+                                            r"into a new or empty folder, or pass "
                                             r"overwrite=True \(handlab export --overwrite\)"):
-        export_csv(small_store, tmp_path)
+        export_csv(small_store, out)
     assert stale.exists()
-    export_csv(small_store, tmp_path, overwrite=True)
+    export_csv(small_store, out, overwrite=True)
     assert not stale.exists()                       # the folder mirrors the store again
+    assert check_output(out) == []
 
 
 def test_export_tsv(small_store: Path, tmp_path: Path) -> None:

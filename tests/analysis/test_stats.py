@@ -15,7 +15,7 @@ import pytest
 from scipy import stats
 
 from handlab.analysis.apa import anova_sentences, format_f, format_p
-from handlab.analysis.stats import RM_ANOVA_COLUMNS, MissingCellsError, StatsError, paired_tests, rm_anova
+from handlab.analysis.stats import DuplicateRowsError, RM_ANOVA_COLUMNS, MissingCellsError, StatsError, paired_tests, rm_anova
 
 REF = Path(__file__).resolve().parents[1] / "data" / "stats_reference"
 # case -> (dv, subject, within)
@@ -145,9 +145,42 @@ def test_duplicate_rows_are_averaged_and_noted():
     up["rmse"] += 0.5
     down["rmse"] -= 0.5
     doubled = pd.concat([up, down]).sample(frac=1, random_state=0)
-    table = run("synthetic_3x3_n8", doubled)
+    table = run("synthetic_3x3_n8", doubled, aggregate="mean")
     pd.testing.assert_frame_equal(table, run("synthetic_3x3_n8"), check_like=False, rtol=1e-10)
     assert "72 subject x cell combinations had several rows (up to 2)" in table.attrs["notes"][0]
+    assert "averaged (aggregate='mean'" in table.attrs["notes"][0]
+    assert table.attrs["aggregated"] is True
+    assert run("synthetic_3x3_n8").attrs["aggregated"] is False
+
+
+def test_duplicate_rows_are_an_error_naming_them():
+    data = load("synthetic_3x3_n8").reset_index(drop=True)
+    extra = data.iloc[[5]].copy()
+    extra.index = [1000]
+    with pytest.raises(DuplicateRowsError) as info:
+        run("synthetic_3x3_n8", pd.concat([data, extra]))
+    cell = ", ".join(f"{k}={data.loc[5, k]}" for k in ("subject", "object", "level_n"))
+    msg = str(info.value)
+    assert msg.startswith(f"1 subject x cell combinations have several rows: {cell} (rows 5, 1000)")
+    assert "aggregate='mean' or aggregate='median'" in msg
+    with pytest.raises(StatsError, match=r"aggregate='sum' is not valid; expected 'error', "
+                                         r"'mean' or 'median'"):
+        run("synthetic_3x3_n8", aggregate="sum")
+
+
+def test_median_aggregation_differs_from_mean_with_an_outlier():
+    data = load("synthetic_3x3_n8")
+    base = run("synthetic_3x3_n8", data)
+    # three rows per cell: the value itself, the value itself, and an outlier far above it
+    # (in one cell only: a shift of all of a subject's cells would leave F unchanged)
+    outlier = data.assign(rmse=data["rmse"] + 100.0 * ((data["subject"] == "S1")
+                                                       & (data["object"] == "box")))
+    tripled = pd.concat([data, data, outlier])
+    median = run("synthetic_3x3_n8", tripled, aggregate="median")
+    pd.testing.assert_frame_equal(median, base, rtol=1e-10)
+    assert "replaced by their median" in median.attrs["notes"][0]
+    mean = run("synthetic_3x3_n8", tripled, aggregate="mean")
+    assert not np.allclose(mean["F"], base["F"])
 
 
 # --- errors ----------------------------------------------------------------------------------

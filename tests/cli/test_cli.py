@@ -210,6 +210,39 @@ def test_stats_listwise_reports_the_excluded_subject(capsys, tmp_path):
     assert doc["effects"] == json.loads(out7)["effects"]
 
 
+def test_stats_duplicated_rows_are_an_error_naming_the_lines(capsys, tmp_path):
+    data = pd.read_csv(STATS_REF / "synthetic_3x3_n8.csv")
+    path = tmp_path / "duplicated.csv"
+    pd.concat([data, data.iloc[[3]]]).to_csv(path, index=False)
+    status, out, err = cli(capsys, "stats", "anova", path, *ANOVA_ARGS, "--json")
+    assert status == 2 and out == ""
+    r = data.iloc[3]
+    # line 1 is the header: row 3 is line 5 and its copy is the last line
+    assert_clean_error(err, f"{path}: 1 subject x cell combinations have several rows: "
+                            f"subject={r['subject']}, object={r['object']}, level_n={r['level_n']} "
+                            f"(lines 5, {len(data) + 2})", "--aggregate mean|median")
+
+
+@pytest.mark.parametrize("how", ["mean", "median"])
+def test_stats_aggregate_combines_duplicates_and_says_so(capsys, tmp_path, how):
+    data = pd.read_csv(STATS_REF / "synthetic_3x3_n8.csv")
+    path = tmp_path / "duplicated.csv"
+    pd.concat([data, data]).to_csv(path, index=False)
+    status, out, err = cli(capsys, "stats", "anova", path, *ANOVA_ARGS, "--aggregate", how,
+                           "--json")
+    assert (status, err) == (0, "")
+    doc = json.loads(out)
+    assert doc["aggregate"] == how
+    assert any("72 subject x cell combinations had several rows" in n for n in doc["notes"])
+    _, single, _ = cli(capsys, "stats", "anova", STATS_REF / "synthetic_3x3_n8.csv",
+                       *ANOVA_ARGS, "--json")
+    assert json.loads(single)["aggregate"] is None
+    for ours, ref in zip(doc["effects"], json.loads(single)["effects"]):
+        assert ours["F"] == pytest.approx(ref["F"], rel=1e-10)
+    status, out, _ = cli(capsys, "stats", "anova", path, *ANOVA_ARGS, "--aggregate", how)
+    assert status == 0 and "note: 72 subject x cell combinations had several rows" in out
+
+
 @pytest.mark.parametrize("option, role", [("--dv", "dv"), ("--subject", "subject"),
                                           ("--within", "within")])
 def test_stats_unknown_column(capsys, option, role):
@@ -244,7 +277,7 @@ def test_export_refuses_an_earlier_export_unless_overwrite(capsys, run_store, tm
 
     status, out, err = cli(capsys, "export", store, "--out", out_dir)
     assert status != 0 and out == ""
-    assert_clean_error(err, repr(str(out_dir / "trials.csv")), "already exists", "--overwrite")
+    assert_clean_error(err, repr(str(out_dir)), "already holds a finished export", "--overwrite")
 
     status, out, err = cli(capsys, "export", store, "--out", out_dir, "--overwrite")
     assert status == 0 and err == ""
