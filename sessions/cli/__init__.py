@@ -226,6 +226,9 @@ def _cmd_stats(args: argparse.Namespace) -> int:
         raise StatsError(f"{path}: file not found") from None
     except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as exc:
         raise StatsError(f"{path}: not a readable CSV table ({exc})") from None
+    if table.empty:
+        raise StatsError(f"{path}: the table has a header ({', '.join(map(str, table.columns))})"
+                         " but no rows")
     table.index = range(2, len(table) + 2)   # a row's index label is its line in the file
     try:
         res = rm_anova(table, dv=args.dv, subject=args.subject, within=args.within,
