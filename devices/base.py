@@ -5,23 +5,45 @@ and a vibrotactile actuator). Input devices buffer what arrives in their own I/O
 hand it over with :meth:`InputDevice.read`, which never blocks. Actuator commands pass through
 the public methods of these base classes, which apply the device's safety limits before the
 driver's ``_write_*`` hook sees them: no protocol or controller can bypass a limit.
+
+Every public command method of an output role does, in this order:
+
+1. **checks the command** (:mod:`handlab.devices.commands`): a value it cannot interpret
+   (a boolean, None, a string, a nested list, the wrong count...) sends the command's rest
+   value (0 N, 0 rad/s, off) and then raises :class:`DeviceTypeError` or
+   :class:`DeviceValueError`; NaN and infinities are a controller fault and become 0;
+2. **clips** it to the limits (:mod:`handlab.devices.safety`);
+3. **quantises** it for the driver's wire format (:attr:`Device.wire_steps`, rounded toward
+   zero with :func:`~handlab.devices.safety.quantise`, never above a cap), so that the value
+   returned, recorded and sent are the same number;
+4. applies the **emergency-stop latch** and the rate limit (:meth:`Device._command_allowed`):
+   while :attr:`Device.commands_blocked` is set only commands that lower the output reach
+   the hook;
+5. calls the driver's ``_write_*`` hook.
+
+A driver fills the hooks and declares its ``wire_steps``; it never overrides a public command
+method, so none of these steps can be skipped.
 """
 
 from __future__ import annotations
 
 import logging
+import numbers
 import time
 from abc import ABC, abstractmethod
-from collections.abc import Callable
-from typing import Any
+from collections.abc import Callable, Mapping, Sequence
+from decimal import Decimal
+from typing import Any, ClassVar
 
 import numpy as np
 
 from handlab.models.checks import check_int
 
-from .errors import DeviceError, DeviceTypeError, DeviceValueError
+from .commands import Uninterpretable, WrongCount, command_number, command_vector
+from .errors import DeviceError, DeviceTypeError, DeviceValueError, shown
 from .safety import (GloveLimits, GripperLimits, HandLimits, ProstheticHandLimits,
-                     StimulationCommand, StimulationLimits, VibrationLimits, VibrationMotorLimits)
+                     StimulationCommand, StimulationLimits, VibrationLimits, VibrationMotorLimits,
+                     WireStep)
 
 __all__ = [
     "DeviceError",          # defined in devices.errors; callers of the base classes catch it
@@ -68,13 +90,31 @@ class SampleBlock:
 
 
 class Device(ABC):
-    """Anything with open / close and a safe state."""
+    """Anything with open / close and a safe state.
+
+    Attributes
+    ----------
+    wire_steps : mapping of str to WireStep
+        Class attribute of a driver: the resolution of each limited quantity in its wire
+        format, keyed by the name of the limit field (``{"max_finger_force_n":
+        WireStep("0.01", "N")}`` for a glove that takes hundredths of a newton). Empty for a
+        driver whose format carries the float64 the limits produce (the simulated drivers).
+    limits_type : type or None
+        Class attribute of a role: the limits class :attr:`limits` must be.
+    wire_caps : dict of str to float
+        For each field of ``wire_steps``: the largest value the device is sent under the
+        current limits, the cap rounded down to the step (see :attr:`limits`).
+    """
 
     driver: str = "abstract"
+    wire_steps: ClassVar[Mapping[str, WireStep]] = {}
+    limits_type: ClassVar[type | None] = None
 
     def __init__(self, role: str) -> None:
         self.role = role
         self.is_open = False
+        self._limits: Any = None
+        self.wire_caps: dict[str, float] = {}
         #: session clock (s) for command rate limits; the rig sets it (monotonic time if None)
         self.command_clock: Callable[[], float] | None = None
         #: commands not sent because they came sooner than ``min_command_interval_s``
@@ -106,6 +146,77 @@ class Device(ABC):
         self._last_command_s[key] = now
         return True
 
+    # -- limits and the wire grid ------------------------------------------------------------
+
+    @property
+    def limits(self) -> Any:
+        """The device's safety limits (an instance of :attr:`limits_type`).
+
+        Setting them (the constructor does; a session may set stricter ones later) also
+        computes :attr:`wire_caps`. A cap finer than the driver's wire step is **rounded down
+        to the step**, never refused: the device is sent at most the rounded cap, and a
+        warning names the limit, its value, the step and the cap enforced (a glove that takes
+        hundredths of a newton under ``max_finger_force_n = 6.098`` is sent at most 6.09 N; a
+        cap below one step means the output is never driven).
+
+        Raises
+        ------
+        DeviceTypeError
+            The limits are not an instance of :attr:`limits_type`.
+        """
+        return self._limits
+
+    @limits.setter
+    def limits(self, limits: Any) -> None:
+        kind = self.limits_type
+        if kind is not None and not isinstance(limits, kind):
+            raise DeviceTypeError(f"{self.role}: the limits must be a {kind.__name__}; got "
+                                  f"{shown(limits)}")
+        caps: dict[str, float] = {}
+        for name, step in self.wire_steps.items():
+            cap = getattr(limits, name)
+            caps[name] = enforced = step.cap(cap)
+            if enforced != cap:
+                never = "; the output is never driven" if enforced == 0.0 else ""
+                logger.warning(
+                    "%s: %s = %r %s is finer than the %s wire format's step of %s %s: the "
+                    "device is sent at most %r %s%s. Write a multiple of %s %s in the "
+                    "session script's limits to state the cap the device keeps.", self.role,
+                    name, cap, step.unit, self.driver, step.step, step.unit, enforced,
+                    step.unit, never, step.step, step.unit)
+        self._limits = limits
+        self.wire_caps = caps
+
+    def _wire(self, name: str, value: float, low: float = 0.0) -> float:
+        """``value`` (clipped to the limits) on the wire grid of the limit ``name``, rounded
+        toward zero inside ``[low, cap]``; unchanged for a driver without a step for it."""
+        step = self.wire_steps.get(name)
+        if step is None:
+            return value
+        return float(step.quantise(value, getattr(self._limits, name), low))
+
+    def _wire_decimal(self, name: str, value: float, low: float = 0.0) -> Decimal:
+        """The exact decimal an encoder writes for ``value`` (see :meth:`_wire`); for the
+        line and payload encoders of drivers that declare a step for ``name``."""
+        return self.wire_steps[name].quantise(value, getattr(self._limits, name), low)
+
+    def _wire_count(self, name: str, value: float, low: float = 0.0) -> int:
+        """How many wire steps of ``name`` an encoder writes for ``value`` (an integer field,
+        e.g. whole milliseconds for an on-time in seconds with a 0.001 s step)."""
+        return self.wire_steps[name].count(value, getattr(self._limits, name), low)
+
+    def _make_safe(self, action: Callable[..., Any], *args: Any) -> None:
+        """Send the safe output that precedes refusing a command (``action(*args)``). If that
+        fails (a link that is down), say so in the log: the refusal is still raised, and the
+        device's own watchdog makes it safe."""
+        try:
+            action(*args)
+        except DeviceError as exc:
+            logger.warning("%s: the safe output before refusing a command was not sent: %s",
+                           self.role, exc)
+
+    # -- life cycle ---------------------------------------------------------------------------
+
     def open(self) -> None:
         self.is_open = True
 
@@ -118,8 +229,12 @@ class Device(ABC):
         """Put the device in its safe state (actuators override this)."""
 
     def info(self) -> dict[str, Any]:
-        """Driver name and version facts recorded with the session."""
-        return {"driver": self.driver}
+        """Driver name and version facts recorded with the session (and, for a driver with
+        a wire step, the caps it enforces: ``wire_caps``)."""
+        out: dict[str, Any] = {"driver": self.driver}
+        if self.wire_caps:
+            out["wire_caps"] = dict(self.wire_caps)
+        return out
 
 
 class InputDevice(Device):
@@ -168,6 +283,7 @@ class HandActuator(Device):
         Joint velocity and position limits enforced on every command.
     """
 
+    limits_type = HandLimits
     #: what :meth:`safe_state` does: "hold" stops every joint where it is; "open" drives every
     #: joint open at a quarter of the velocity limit (the hand's own joint limits end the motion)
     safe_mode: str = "hold"
@@ -179,15 +295,29 @@ class HandActuator(Device):
         self._sent_velocity = [0.0] * n_joints
 
     def command_joint_velocity(self, qdot_rad_s: np.ndarray) -> list[float]:
-        """Send joint velocity references (rad/s), clipped to the limits; return what was sent."""
+        """Send joint velocity references (rad/s), clipped to the limits and quantised toward
+        zero for the wire; return what was sent.
+
+        Raises
+        ------
+        DeviceError
+            Not one number per joint (see :mod:`handlab.devices.commands`); every joint is
+            stopped first.
+        """
         try:
-            safe = self.limits.clip_velocity(qdot_rad_s)
-        except TypeError:
-            raise DeviceTypeError(f"{self.role}: joint velocity command {qdot_rad_s!r} is not a "
-                                  "sequence of numbers") from None
-        if len(safe) != self.n_joints:
-            raise DeviceValueError(f"{self.role}: joint velocity command has {len(safe)} values; "
-                                   f"expected {self.n_joints} (one per joint)")
+            req = command_vector(qdot_rad_s, self.n_joints)
+        except WrongCount as bad:
+            self._make_safe(self._rest)
+            raise DeviceValueError(f"{self.role}: joint velocity command has {bad.count} "
+                                   f"values; expected {self.n_joints} (one per joint)") from None
+        except Uninterpretable as bad:
+            self._make_safe(self._rest)
+            raise bad.error(f"{self.role}: joint velocity command {shown(qdot_rad_s)} is not a "
+                            "sequence of numbers") from None
+        safe = self.limits.clip_velocity(req)
+        if self.wire_steps:
+            v = self.limits.max_joint_velocity_rad_s
+            safe = [self._wire("max_joint_velocity_rad_s", x, -v) for x in safe]
         if not self._command_allowed(self.limits.min_command_interval_s,
                                      lowers=not any(safe)):
             return self._sent_velocity
@@ -195,11 +325,17 @@ class HandActuator(Device):
         self._sent_velocity = safe
         return safe
 
+    def _rest(self) -> None:
+        """Every joint at 0 rad/s (the answer to a command that cannot be interpreted)."""
+        self._sent_velocity = [0.0] * self.n_joints
+        self._write_joint_velocity(list(self._sent_velocity))
+
     def safe_state(self) -> None:
         """Stop every joint (``safe_mode = "hold"``, the default) or open the hand slowly
         (``"open"``), as the session script configures it."""
         if self.safe_mode == "open":
-            v = -0.25 * self.limits.max_joint_velocity_rad_s
+            cap = self.limits.max_joint_velocity_rad_s
+            v = self._wire("max_joint_velocity_rad_s", -0.25 * cap, -cap)
             self._sent_velocity = [v] * self.n_joints
         else:
             self._sent_velocity = [0.0] * self.n_joints
@@ -225,6 +361,8 @@ class GloveActuator(Device):
         The per-finger force cap enforced on every command.
     """
 
+    limits_type = GloveLimits
+
     def __init__(self, role: str, fingers: list[str], limits: GloveLimits) -> None:
         super().__init__(role)
         self.fingers = list(fingers)
@@ -232,21 +370,38 @@ class GloveActuator(Device):
         self._sent_forces = [0.0] * len(self.fingers)
 
     def command_forces(self, forces_n: "list[float]") -> list[float]:
-        """Send one force per finger (N), clipped to [0, cap]; return what was sent."""
-        if len(forces_n) != len(self.fingers):
-            raise DeviceValueError(f"{self.role}: {len(forces_n)} finger forces for fingers "
-                                   f"{self.fingers}; expected one each")
+        """Send one force per finger (N), clipped to [0, cap] and quantised toward zero for
+        the wire; return what was sent.
+
+        Raises
+        ------
+        DeviceError
+            Not one number per finger; every finger is set to 0 N first.
+        """
         try:
-            safe = self.limits.clip_forces(forces_n)
-        except (TypeError, ValueError):
-            raise DeviceTypeError(f"{self.role}: finger forces {forces_n!r} are not "
-                                  "numbers") from None
+            req = command_vector(forces_n, len(self.fingers))
+        except WrongCount as bad:
+            self._make_safe(self._rest)
+            raise DeviceValueError(f"{self.role}: {bad.count} finger forces for fingers "
+                                   f"{self.fingers}; expected one each") from None
+        except Uninterpretable as bad:
+            self._make_safe(self._rest)
+            raise bad.error(f"{self.role}: finger forces {shown(forces_n)} are not "
+                            "numbers") from None
+        safe = self.limits.clip_forces(req)
+        if self.wire_steps:
+            safe = [self._wire("max_finger_force_n", f) for f in safe]
         lowers = all(f <= g for f, g in zip(safe, self._sent_forces))
         if not self._command_allowed(self.limits.min_command_interval_s, lowers=lowers):
             return self._sent_forces
         self._write_forces(safe)
         self._sent_forces = safe
         return safe
+
+    def _rest(self) -> None:
+        """No force on any finger (the answer to a command that cannot be interpreted)."""
+        self._sent_forces = [0.0] * len(self.fingers)
+        self._write_forces(list(self._sent_forces))
 
     def safe_state(self) -> None:
         """No force on any finger."""
@@ -265,13 +420,28 @@ class GloveActuator(Device):
 class VibrotactileActuator(Device):
     """A vibration motor commanded by on-duration once per period."""
 
+    limits_type = VibrationLimits
+
     def __init__(self, role: str, limits: VibrationLimits) -> None:
         super().__init__(role)
         self.limits = limits
 
     def vibrate(self, on_s: float) -> float:
-        """Vibrate for ``on_s`` seconds (clipped to the limits); return what was sent."""
-        safe = self.limits.clip_on_duration(on_s)
+        """Vibrate for ``on_s`` seconds (clipped to the limits, rounded down to the wire
+        format's step); return what was sent (0.0 when held back by the stop latch or the
+        rate limit).
+
+        Raises
+        ------
+        DeviceError
+            ``on_s`` is not a number; the motor is stopped first.
+        """
+        try:
+            on = command_number(on_s, "the on-time (s)")
+        except Uninterpretable as bad:
+            self._make_safe(self._write_vibrate, 0.0)
+            raise bad.error(f"{self.role}: cannot vibrate") from None
+        safe = self._wire("max_on_s", self.limits.clip_on_duration(on))
         if not self._command_allowed(self.limits.min_command_interval_s, lowers=safe == 0.0):
             return 0.0
         self._write_vibrate(safe)
@@ -351,6 +521,8 @@ class GripperOutput(Device):
         ``"rate-limited"``; :meth:`drain_log` hands it over.
     """
 
+    limits_type = GripperLimits
+
     def __init__(self, role: str, limits: GripperLimits, safe_state: str = "hold") -> None:
         super().__init__(role)
         if safe_state not in GRIPPER_SAFE_STATES:
@@ -369,7 +541,8 @@ class GripperOutput(Device):
         ------
         DeviceError
             ``name`` is not one of ``open, close, release``, or ``t_s`` is not a finite
-            number.
+            number. ``hold`` is sent first (the gripper stops where it is and keeps any
+            grasp).
 
         Notes
         -----
@@ -377,15 +550,18 @@ class GripperOutput(Device):
         it is logged as ``"rate-limited"`` and False is returned.
         """
         if not isinstance(name, str) or name not in GRIPPER_COMMANDS:
-            raise DeviceValueError(f"{self.role}: unknown gripper command {name!r}; expected "
-                                   f"one of {', '.join(repr(c) for c in GRIPPER_COMMANDS)}")
+            self._make_safe(self._write_command, "hold")
+            raise DeviceValueError(f"{self.role}: unknown gripper command {shown(name)}; "
+                                   "expected one of "
+                                   f"{', '.join(repr(c) for c in GRIPPER_COMMANDS)}")
         try:
-            t = float(t_s)
-        except (TypeError, ValueError):
+            t = command_number(t_s)
+        except Uninterpretable:
             t = float("nan")
         if not np.isfinite(t):
-            raise DeviceValueError(f"{self.role}: gripper command time {t_s!r} is not a finite "
-                                   "number of seconds")
+            self._make_safe(self._write_command, "hold")
+            raise DeviceValueError(f"{self.role}: gripper command time {shown(t_s)} is not a "
+                                   "finite number of seconds")
         if self.commands_blocked and name == "close":      # a stop: nothing closes the gripper
             self.blocked_commands += 1
             self.log.append((t, name, "stopped"))
@@ -432,17 +608,44 @@ def _channel_index(role: str, labels: list[str], channel: "int | str") -> int:
     if isinstance(channel, str):
         if channel in labels:
             return labels.index(channel)
-        raise DeviceValueError(f"{role}: unknown channel {channel!r}; expected one of {labels}")
-    if isinstance(channel, bool) or not isinstance(channel, int) or not 0 <= channel < len(labels):
-        raise DeviceValueError(f"{role}: channel {channel!r} does not exist; expected "
+        raise DeviceValueError(f"{role}: unknown channel {shown(channel)}; expected one of "
+                               f"{labels}")
+    if (isinstance(channel, bool) or not isinstance(channel, numbers.Integral)
+            or not 0 <= channel < len(labels)):
+        raise DeviceValueError(f"{role}: channel {shown(channel)} does not exist; expected "
                                f"0..{len(labels) - 1} or one of {labels}")
-    return channel
+    return int(channel)
 
 
 def _grade_number(role: str, grade: object, n: int) -> int:
-    return check_int(f"{role}: grade", grade, 0, n, error=DeviceValueError,
-                     message="{name} {value!r} is not {expected}",
-                     expected=f"an integer from 0 (off) to {n}")
+    try:
+        return check_int(f"{role}: grade", grade, 0, n, error=_BadGrade, message="")
+    except _BadGrade:
+        raise DeviceValueError(f"{role}: grade {shown(grade)} is not an integer from 0 (off) "
+                               f"to {n}") from None
+
+
+class _BadGrade(Exception):
+    """Raised by :func:`check_int` inside :func:`_grade_number` (reworded there)."""
+
+
+def _grades(role: str, grades: object, labels: list[str], what: str) -> list[object]:
+    """The grades of a ``set_grades`` call, one per channel or motor (each still to be
+    checked with :func:`_grade_number`), or :class:`DeviceError`."""
+    if isinstance(grades, (str, bytes)) or not isinstance(grades, (Sequence, np.ndarray)):
+        raise DeviceTypeError(f"{role}: grades {shown(grades)} are not a sequence of "
+                              f"integers, one per {what}")
+    if len(grades) != len(labels):
+        raise DeviceValueError(f"{role}: {len(grades)} grades {shown(list(grades))} for {what}s "
+                               f"{labels}; expected one each")
+    return list(grades)
+
+
+def _amplitude(role: str, name: str, value: object) -> float:
+    try:
+        return command_number(value, name)
+    except Uninterpretable as bad:
+        raise bad.error(f"{role}: stimulation amplitude") from None
 
 
 class ElectrotactileStimulator(Device):
@@ -451,7 +654,10 @@ class ElectrotactileStimulator(Device):
 
     Every public method passes through :class:`~handlab.devices.safety.StimulationLimits`: no grade,
     frequency, duty cycle, current or voltage a caller asks for reaches the driver's
-    ``_write_channel`` hook above the caps. The safe state is every channel off.
+    ``_write_channel`` hook above the caps, and each is rounded toward zero to the driver's
+    wire step. The safe state is every channel off; a request that cannot be interpreted
+    switches its channel off (every channel, for an unknown channel) and raises
+    :class:`DeviceError`.
 
     Parameters
     ----------
@@ -465,6 +671,11 @@ class ElectrotactileStimulator(Device):
         Stimulation amplitude asked for with each grade (clipped to the caps).
     """
 
+    limits_type = StimulationLimits
+    #: the wire fields of a channel command and the limit that caps each
+    _FIELDS = (("frequency_hz", "max_frequency_hz"), ("duty", "max_duty"),
+               ("current_ma", "max_current_ma"), ("voltage_v", "max_voltage_v"))
+
     def __init__(self, role: str, channels: list[str], limits: StimulationLimits, *,
                  grades: "tuple | None" = None, current_ma: float = 8.0,
                  voltage_v: float = 20.0) -> None:
@@ -475,17 +686,35 @@ class ElectrotactileStimulator(Device):
         self.channels = list(channels)
         self.limits = limits
         self.grades = tuple(grades) if grades is not None else _default_grades()
-        self.current_ma = float(current_ma)
-        self.voltage_v = float(voltage_v)
+        self.current_ma = _amplitude(role, "current_ma", current_ma)
+        self.voltage_v = _amplitude(role, "voltage_v", voltage_v)
         self.state: list[StimulationCommand] = [StimulationCommand(i, 0.0, 0.0, 0.0, 0.0)
                                                 for i in range(len(self.channels))]
 
     def request(self, channel: "int | str", frequency_hz: float, duty: float, current_ma: float,
                 voltage_v: float) -> StimulationCommand:
-        """Drive ``channel`` with a raw waveform request, brought inside the caps; return what
-        was sent (an unknown channel is a :class:`DeviceError`)."""
-        i = _channel_index(self.role, self.channels, channel)
-        cmd = self.limits.clip(i, frequency_hz, duty, current_ma, voltage_v)
+        """Drive ``channel`` with a raw waveform request, brought inside the caps and onto the
+        wire grid; return what was sent.
+
+        Raises
+        ------
+        DeviceError
+            An unknown channel (every channel is switched off first), or a value that is not
+            a number (that channel is switched off first).
+        """
+        try:
+            i = _channel_index(self.role, self.channels, channel)
+        except DeviceError:
+            self._make_safe(self.off)
+            raise
+        try:
+            values = [command_number(x, name) for (name, _), x in
+                      zip(self._FIELDS, (frequency_hz, duty, current_ma, voltage_v))]
+        except Uninterpretable as bad:
+            self._make_safe(self._channel_off, i)
+            raise bad.error(f"{self.role}: stimulation request for channel "
+                            f"{self.channels[i]!r}") from None
+        cmd = self._on_wire(self.limits.clip(i, *values))
         if not self._command_allowed(self.limits.min_command_interval_s, key=i,
                                      lowers=cmd.frequency_hz == 0.0):
             return self.state[i]
@@ -493,16 +722,36 @@ class ElectrotactileStimulator(Device):
         self.state[i] = cmd
         return cmd
 
+    def _on_wire(self, cmd: StimulationCommand) -> StimulationCommand:
+        """A clipped command with every value rounded toward zero to the wire step; off if the
+        frequency or the duty rounds to 0."""
+        if not self.wire_steps or cmd.frequency_hz == 0.0:
+            return cmd
+        f, d, i, v = (self._wire(cap, getattr(cmd, name)) for name, cap in self._FIELDS)
+        if f == 0.0 or d == 0.0:
+            return StimulationCommand(cmd.channel, 0.0, 0.0, 0.0, 0.0)
+        return StimulationCommand(cmd.channel, f, d, i, v)
+
+    def _channel_off(self, i: int) -> None:
+        off = StimulationCommand(i, 0.0, 0.0, 0.0, 0.0)
+        self._write_channel(off)
+        self.state[i] = off
+
     def stimulate(self, channel: "int | str", grade: int) -> StimulationCommand:
         """Drive ``channel`` with ``grade`` (1..6; 0 switches it off); return what was sent.
 
-        A grade outside the table switches the channel off and raises :class:`DeviceError`.
+        A grade outside the table switches the channel off and raises :class:`DeviceError`;
+        an unknown channel switches every channel off and raises it.
         """
-        i = _channel_index(self.role, self.channels, channel)
+        try:
+            i = _channel_index(self.role, self.channels, channel)
+        except DeviceError:
+            self._make_safe(self.off)
+            raise
         try:
             g = _grade_number(self.role, grade, len(self.grades))
         except DeviceError:
-            self.request(i, 0.0, 0.0, 0.0, 0.0)
+            self._make_safe(self._channel_off, i)
             raise
         if g == 0:
             return self.request(i, 0.0, 0.0, 0.0, 0.0)
@@ -510,19 +759,20 @@ class ElectrotactileStimulator(Device):
         return self.request(i, row.frequency_hz, row.duty, self.current_ma, self.voltage_v)
 
     def set_grades(self, grades: "list[int] | tuple[int, ...]") -> list[StimulationCommand]:
-        """One grade per channel (0: off), in channel order; return what was sent."""
-        if len(grades) != len(self.channels):
-            self.off()
-            raise DeviceValueError(f"{self.role}: {len(grades)} grades {list(grades)} for "
-                                   f"channels {self.channels}; expected one each")
-        return [self.stimulate(i, g) for i, g in enumerate(grades)]
+        """One grade per channel (0: off), in channel order; return what was sent. If any
+        grade is bad, every channel is switched off and :class:`DeviceError` raised."""
+        try:
+            checked = _grades(self.role, grades, self.channels, "channel")
+            checked = [_grade_number(self.role, g, len(self.grades)) for g in checked]
+        except DeviceError:
+            self._make_safe(self.off)
+            raise
+        return [self.stimulate(i, g) for i, g in enumerate(checked)]
 
     def off(self) -> None:
         """Every channel off."""
         for i in range(len(self.channels)):
-            off = StimulationCommand(i, 0.0, 0.0, 0.0, 0.0)
-            self._write_channel(off)
-            self.state[i] = off
+            self._channel_off(i)
 
     def safe_state(self) -> None:
         """Every channel off."""
@@ -543,7 +793,8 @@ class ProstheticHand(Device):
     :class:`~handlab.devices.safety.ProstheticHandLimits` is applied in :meth:`close_fingers` before
     the driver's hook sees the command. The safe state stops every motor's squeeze (closing
     force 0, posture held) without opening the hand, so that an emergency stop does not drop
-    what the hand holds.
+    what the hand holds. While the stop latch is set, :meth:`preshape` and any closing force
+    above the last one sent are held back; :meth:`open_hand` (letting go) is not.
 
     Parameters
     ----------
@@ -552,6 +803,8 @@ class ProstheticHand(Device):
     limits : ProstheticHandLimits
     """
 
+    limits_type = ProstheticHandLimits
+
     def __init__(self, role: str, motors: list[str], limits: ProstheticHandLimits) -> None:
         super().__init__(role)
         self.motors = list(motors)
@@ -559,33 +812,55 @@ class ProstheticHand(Device):
         self._sent_close = [0.0] * len(self.motors)
 
     def preshape(self, grasp_type: str) -> None:
-        """Drive the fingers to the preshape of ``grasp_type`` (grasp, hook or pinch)."""
-        if grasp_type not in PROSTHESIS_GRASP_TYPES:
-            raise DeviceValueError(f"{self.role}: unknown grasp type {grasp_type!r}; expected "
-                                   f"one of {', '.join(PROSTHESIS_GRASP_TYPES)}")
-        if self.commands_blocked:                          # an emergency stop holds the hand
-            self.blocked_commands += 1
+        """Drive the fingers to the preshape of ``grasp_type`` (grasp, hook or pinch).
+
+        Raises
+        ------
+        DeviceError
+            An unknown grasp type; the closing force is taken off every motor first.
+        """
+        if not isinstance(grasp_type, str) or grasp_type not in PROSTHESIS_GRASP_TYPES:
+            self._make_safe(self._rest)
+            raise DeviceValueError(f"{self.role}: unknown grasp type {shown(grasp_type)}; "
+                                   f"expected one of {', '.join(PROSTHESIS_GRASP_TYPES)}")
+        if not self._command_allowed(0.0, key="preshape"):  # an emergency stop holds the hand
             return
         self._write_preshape(grasp_type)
 
     def close_fingers(self, torques_nm: "list[float] | tuple[float, ...]") -> list[float]:
         """Close each motor with a force (base-joint torque, N m as the paper prints it),
-        clipped to ``[0, max_torque_nm]``; return what was sent. (Not :meth:`Device.close`,
-        which closes the connection.)"""
-        if len(torques_nm) != len(self.motors):
-            raise DeviceValueError(f"{self.role}: {len(torques_nm)} closing forces for motors "
-                                   f"{self.motors}; expected one each")
+        clipped to ``[0, max_torque_nm]`` and rounded toward zero to the wire step; return
+        what was sent. (Not :meth:`Device.close`, which closes the connection.)
+
+        Raises
+        ------
+        DeviceError
+            Not one number per motor; the closing force is taken off every motor first.
+        """
         try:
-            safe = self.limits.clip_torques(list(torques_nm))
-        except (TypeError, ValueError):
-            raise DeviceTypeError(f"{self.role}: closing forces {torques_nm!r} are not numbers") \
-                from None
+            req = command_vector(torques_nm, len(self.motors))
+        except WrongCount as bad:
+            self._make_safe(self._rest)
+            raise DeviceValueError(f"{self.role}: {bad.count} closing forces for motors "
+                                   f"{self.motors}; expected one each") from None
+        except Uninterpretable as bad:
+            self._make_safe(self._rest)
+            raise bad.error(f"{self.role}: closing forces {shown(torques_nm)} are not "
+                            "numbers") from None
+        safe = self.limits.clip_torques(req)
+        if self.wire_steps:
+            safe = [self._wire("max_torque_nm", t) for t in safe]
         lowers = all(t <= u for t, u in zip(safe, self._sent_close))
         if not self._command_allowed(self.limits.min_command_interval_s, lowers=lowers):
             return self._sent_close
         self._write_close(safe)
         self._sent_close = safe
         return safe
+
+    def _rest(self) -> None:
+        """No closing force on any motor, the posture held."""
+        self._sent_close = [0.0] * len(self.motors)
+        self._write_close(list(self._sent_close))
 
     def open_hand(self) -> None:
         """Open the fingers (let go; the paper's "unclench"). Not :meth:`Device.open`, which
@@ -599,8 +874,7 @@ class ProstheticHand(Device):
     def safe_state(self) -> None:
         """No closing force on any motor; the posture is held (``safe_mode = "hold"``) or the
         hand opens (``"open"``), as the session script configures it."""
-        self._sent_close = [0.0] * len(self.motors)
-        self._write_close(list(self._sent_close))
+        self._rest()
         if self.safe_mode == "open":
             self._write_open_hand()
 
@@ -629,7 +903,9 @@ class VibrationMotorArray(Device):
     """Vibration motors, one per finger group, each driven at the pulse frequency of a
     stimulation grade (the vibrotactile condition of paper 001 codes the same grades as the
     electrotactile one). Frequencies pass through
-    :class:`~handlab.devices.safety.VibrationMotorLimits`; the safe state is every motor off.
+    :class:`~handlab.devices.safety.VibrationMotorLimits` and are rounded toward zero to the
+    driver's wire step; while the stop latch is set, only switching a motor off reaches the
+    driver (as for every other output role). The safe state is every motor off.
 
     Parameters
     ----------
@@ -639,6 +915,8 @@ class VibrationMotorArray(Device):
     grades : tuple of models.esf.StimulationGrade, optional
         Grade -> frequency (default: Table 1 of paper 001).
     """
+
+    limits_type = VibrationMotorLimits
 
     def __init__(self, role: str, motors: list[str], limits: VibrationMotorLimits, *,
                  grades: "tuple | None" = None) -> None:
@@ -652,23 +930,34 @@ class VibrationMotorArray(Device):
         self.frequencies_hz = [0.0] * len(self.motors)
 
     def vibrate(self, motor: "int | str", grade: int) -> float:
-        """Drive ``motor`` at the frequency of ``grade`` (0: off); return the frequency sent.
-        A grade outside the table switches the motor off and raises :class:`DeviceError`."""
-        i = _channel_index(self.role, self.motors, motor)
+        """Drive ``motor`` at the frequency of ``grade`` (0: off); return the frequency sent
+        (the one already running when the stop latch or the rate limit holds it back).
+
+        A grade outside the table switches the motor off and raises :class:`DeviceError`; an
+        unknown motor switches every motor off and raises it.
+        """
+        try:
+            i = _channel_index(self.role, self.motors, motor)
+        except DeviceError:
+            self._make_safe(self.off)
+            raise
         try:
             g = _grade_number(self.role, grade, len(self.grades))
         except DeviceError:
-            self._send(i, 0.0)
+            self._make_safe(self._send, i, 0.0)
             raise
         return self._send(i, 0.0 if g == 0 else self.grades[g - 1].frequency_hz)
 
     def set_grades(self, grades: "list[int] | tuple[int, ...]") -> list[float]:
-        """One grade per motor (0: off), in motor order; return the frequencies sent."""
-        if len(grades) != len(self.motors):
-            self.off()
-            raise DeviceValueError(f"{self.role}: {len(grades)} grades {list(grades)} for motors "
-                                   f"{self.motors}; expected one each")
-        return [self.vibrate(i, g) for i, g in enumerate(grades)]
+        """One grade per motor (0: off), in motor order; return the frequencies sent. If any
+        grade is bad, every motor is switched off and :class:`DeviceError` raised."""
+        try:
+            checked = _grades(self.role, grades, self.motors, "motor")
+            checked = [_grade_number(self.role, g, len(self.grades)) for g in checked]
+        except DeviceError:
+            self._make_safe(self.off)
+            raise
+        return [self.vibrate(i, g) for i, g in enumerate(checked)]
 
     def off(self) -> None:
         for i in range(len(self.motors)):
@@ -679,7 +968,10 @@ class VibrationMotorArray(Device):
         self.off()
 
     def _send(self, i: int, frequency_hz: float) -> float:
-        f = self.limits.clip(i, frequency_hz)
+        f = self._wire("max_frequency_hz", self.limits.clip(i, frequency_hz))
+        if not self._command_allowed(self.limits.min_command_interval_s, key=i,
+                                     lowers=f == 0.0):
+            return self.frequencies_hz[i]
         self._write_frequency(i, f)
         self.frequencies_hz[i] = f
         return f

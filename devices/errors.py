@@ -20,7 +20,7 @@ from __future__ import annotations
 
 from handlab.models.errors import HandlabError
 
-__all__ = ["DeviceError", "DeviceIOError", "DeviceValueError", "DeviceTypeError"]
+__all__ = ["DeviceError", "DeviceIOError", "DeviceValueError", "DeviceTypeError", "shown"]
 
 
 class DeviceError(HandlabError):
@@ -57,3 +57,25 @@ class DeviceTypeError(DeviceError, TypeError):
     Raised, e.g., for a clock that is not callable or a command that is not a sequence of
     numbers.
     """
+
+
+def shown(value: object, limit: int = 80) -> str:
+    """``repr(value)`` for an error message, cut to about ``limit`` characters.
+
+    Never fails: an integer of more than 256 bits is described by its size (Python refuses to
+    print one of more than 4300 digits), and an object whose ``repr`` raises by its type.
+
+    Examples
+    --------
+    >>> shown(10 ** 5000)
+    'an integer of 16610 bits'
+    >>> shown("abc")
+    "'abc'"
+    """
+    if isinstance(value, int) and not isinstance(value, bool) and value.bit_length() > 256:
+        return f"{'a negative' if value < 0 else 'an'} integer of {value.bit_length()} bits"
+    try:
+        text = repr(value)
+    except Exception:                   # a repr that fails (a huge int inside a list...)
+        return f"a {type(value).__name__}"
+    return text if len(text) <= limit else text[:limit - 3] + "..."

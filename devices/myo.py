@@ -35,8 +35,8 @@ __all__ = [
     "EMG_MODES", "IMU_MODES", "CLASSIFIER_MODES", "VIBRATION_TYPES", "SLEEP_MODES",
     "ImuSample", "FirmwareVersion", "MyoInfo",
     "decode_emg", "decode_imu", "decode_firmware_version", "decode_myo_info", "decode_battery",
-    "set_mode_command", "vibrate_command", "vibrate2_command", "sleep_mode_command",
-    "user_action_command", "deep_sleep_command",
+    "set_mode_command", "vibrate_command", "vibrate2_command", "vibration_command",
+    "MAX_VIBRATION_MS", "sleep_mode_command", "user_action_command", "deep_sleep_command",
     "SampleClock",
 ]
 
@@ -272,6 +272,44 @@ def vibrate2_command(steps: Sequence[tuple[int, int]]) -> bytes:
                       message=INVALID_VALUE))
     body += b"\x00" * 3 * (_VIBRATE2_STEPS - len(steps))
     return _command(_CMD_VIBRATE2, body)
+
+
+#: The longest vibration one ``vibrate2`` command carries: six steps of 65535 ms.
+MAX_VIBRATION_MS = _VIBRATE2_STEPS * 65535
+
+
+def vibration_command(duration_ms: int, strength: int) -> bytes:
+    """The command for one vibration of ``duration_ms`` whole milliseconds at ``strength``.
+
+    0 ms is ``vibrate_command("none")`` (the motor stops); otherwise one ``vibrate2`` command
+    whose steps (up to 65535 ms each, all at ``strength``) add up to exactly ``duration_ms``.
+    The caller rounds an on-time in seconds to whole milliseconds toward zero
+    (:meth:`handlab.devices.base.Device._wire_count`): a cap of 0.1 ms is 0 ms, never 1 ms.
+
+    Raises
+    ------
+    MyoProtocolError
+        ``duration_ms`` is not an integer from 0 to :data:`MAX_VIBRATION_MS`, or ``strength``
+        not one from 1 to 255.
+
+    Examples
+    --------
+    >>> vibration_command(300, 255).hex(" ")[:14]
+    '07 12 2c 01 ff'
+    >>> vibration_command(0, 255).hex(" ")
+    '03 01 00'
+    """
+    ms = check_int("duration_ms", duration_ms, 0, MAX_VIBRATION_MS, error=MyoProtocolError,
+                   message=INVALID_VALUE)
+    strength = check_int("strength", strength, 1, 255, error=MyoProtocolError,
+                         message=INVALID_VALUE)
+    if ms == 0:
+        return vibrate_command("none")
+    steps = []
+    while ms > 0:
+        steps.append((min(ms, 65535), strength))
+        ms -= steps[-1][0]
+    return vibrate2_command(steps)
 
 
 def sleep_mode_command(never_sleep: bool = True) -> bytes:

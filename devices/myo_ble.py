@@ -40,11 +40,12 @@ from .base import Device, EmgSource, ImuSource, SampleBlock, VibrotactileActuato
 from .errors import DeviceError, DeviceIOError, DeviceTypeError
 from .myo import (BATTERY_LEVEL_CHAR, COMMAND_CHAR, CONTROL_SERVICE, EMG_DATA_CHARS, EMG_MODES,
                   EMG_RATE_HZ, EMG_SAMPLES_PER_PACKET, FIRMWARE_VERSION_CHAR, IMU_DATA_CHAR,
-                  IMU_MODES, IMU_RATE_HZ, MYO_INFO_CHAR, N_EMG_CHANNELS, FirmwareVersion, MyoInfo,
-                  MyoProtocolError, SampleClock, _check_option, decode_battery, decode_emg,
-                  decode_firmware_version, decode_imu, decode_myo_info, set_mode_command,
-                  sleep_mode_command, vibrate2_command, vibrate_command)
-from .safety import VibrationLimits
+                  IMU_MODES, IMU_RATE_HZ, MAX_VIBRATION_MS, MYO_INFO_CHAR, N_EMG_CHANNELS,
+                  FirmwareVersion, MyoInfo, MyoProtocolError, SampleClock, _check_option,
+                  decode_battery, decode_emg, decode_firmware_version, decode_imu,
+                  decode_myo_info, set_mode_command, sleep_mode_command, vibrate_command,
+                  vibration_command)
+from .safety import VibrationLimits, WireStep
 
 __all__ = ["FoundMyo", "scan", "MyoArmband", "MyoEmg", "MyoImu", "MyoVibration",
            "EMG_CHANNELS", "IMU_CHANNELS", "IMU_CHANNEL_UNITS"]
@@ -687,16 +688,13 @@ class MyoArmband(Device):
             return False
         return True
 
-    def _vibrate(self, on_s: float) -> None:
-        if on_s <= 0:
+    def _vibrate_ms(self, duration_ms: int) -> None:
+        """Queue one vibration of ``duration_ms`` whole milliseconds (0: stop)."""
+        if duration_ms <= 0:
             self._send_nowait(vibrate_command("none"), "vibration stop", quiet=True, safe=True)
             return
-        total_ms = min(max(1, round(on_s * 1000)), 6 * 65535)
-        steps = []
-        while total_ms > 0:
-            steps.append((min(total_ms, 65535), self.vibration_strength))
-            total_ms -= steps[-1][0]
-        self._send_nowait(vibrate2_command(steps), f"vibration of {on_s:g} s")
+        self._send_nowait(vibration_command(duration_ms, self.vibration_strength),
+                          f"vibration of {duration_ms} ms")
 
 
 # -- the role devices -------------------------------------------------------------------------------
@@ -719,8 +717,12 @@ class _ArmbandRole:
         self.armband._release(self)  # type: ignore[arg-type]
 
     def info(self) -> dict[str, Any]:
-        return {**self.armband.info(), "role": self.role,  # type: ignore[attr-defined]
-                "armband_role": self.armband.role}
+        out = {**self.armband.info(), "role": self.role,  # type: ignore[attr-defined]
+               "armband_role": self.armband.role}
+        caps = getattr(self, "wire_caps", None)
+        if caps:
+            out["wire_caps"] = dict(caps)
+        return out
 
 
 class MyoEmg(_ArmbandRole, EmgSource):
@@ -767,11 +769,16 @@ class MyoImu(_ArmbandRole, ImuSource):
 
 class MyoVibration(_ArmbandRole, VibrotactileActuator):
     """The armband's vibration motor: ``vibrate(on_s)`` sends one ``vibrate2`` command of
-    ``on_s`` (capped by the limits) at the armband's ``vibration_strength``; it never waits."""
+    ``on_s`` (capped by the limits, rounded down to whole milliseconds: the payload's unit) at
+    the armband's ``vibration_strength``; it never waits. An on-time under 1 ms stops the
+    motor."""
+
+    #: ``vibrate2`` carries whole milliseconds, at most six steps of 65535 ms
+    wire_steps = {"max_on_s": WireStep("0.001", "s", maximum=MAX_VIBRATION_MS / 1000)}
 
     def __init__(self, armband: MyoArmband, role: str, limits: VibrationLimits) -> None:
         super().__init__(role, limits)
         self.armband = armband
 
     def _write_vibrate(self, on_s: float) -> None:
-        self.armband._vibrate(on_s)
+        self.armband._vibrate_ms(self._wire_count("max_on_s", on_s))

@@ -132,7 +132,10 @@ class SerialDevice:
                 "device_kind": ident.kind if ident else None,
                 "firmware": ident.firmware if ident else None,
                 "protocol": ident.protocol if ident else None,
-                "connected": self.is_connected, **self.stats()}
+                "connected": self.is_connected,
+                **({"wire_caps": dict(self.wire_caps)} if getattr(self, "wire_caps", None)
+                   else {}),
+                **self.stats()}
 
     # -- hooks ----------------------------------------------------------------------------------
 

@@ -17,7 +17,7 @@ import numpy as np
 
 from ..base import HandActuator, SampleBlock
 from ..errors import DeviceIOError, DeviceValueError
-from ..safety import HandLimits
+from ..safety import HandLimits, WireStep
 from .device import SerialDevice
 from .lineproto import LineProtocolError
 from .transport import SampleBuffer
@@ -58,6 +58,8 @@ class SerialHand(SerialDevice, HandActuator):
 
     driver = "serial-hand"
     kind = "hand"
+    #: ``V`` carries rad/s with three decimals (PROTOCOLS.md 4.5)
+    wire_steps = {"max_joint_velocity_rad_s": WireStep("0.001", "rad/s")}
 
     def __init__(self, port: str, *, role: str = "hand", n_joints: int = 3,
                  force_channels: Sequence[str] | None = None, limits: HandLimits | None = None,
@@ -142,7 +144,9 @@ class SerialHand(SerialDevice, HandActuator):
         return self._forces.drain()
 
     def _write_joint_velocity(self, qdot_rad_s: list[float]) -> None:
-        self._send("V", *(round(v, 3) for v in qdot_rad_s))
+        cap = self.limits.max_joint_velocity_rad_s
+        self._send("V", *(self._wire_decimal("max_joint_velocity_rad_s", v, -cap)
+                          for v in qdot_rad_s))
 
     def hold(self) -> bool:
         """Stop every motor where it is (sent first). False if the link is down."""

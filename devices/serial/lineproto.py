@@ -7,9 +7,11 @@ reads, garbage, over-long lines) into lines.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable
+from decimal import Decimal
 
-from ..errors import DeviceValueError
+from ..errors import DeviceValueError, shown
 
 __all__ = ["PROTOCOL_VERSION", "MAX_LINE_BYTES", "LineProtocolError", "checksum",
            "format_field", "format_line", "parse_line", "LineAssembler"]
@@ -37,15 +39,39 @@ def checksum(payload: bytes) -> int:
     return cs
 
 
+def _plain(text: str) -> str:
+    """A fixed-point number without trailing zeros, ``-0`` as ``0``."""
+    if "." in text:
+        text = text.rstrip("0").rstrip(".")
+    return "0" if text in ("-0", "") else text
+
+
 def format_field(value: object) -> str:
-    """One field: ints as decimal, floats with up to 6 decimals (no exponent), str as is."""
+    """One field: ints as decimal, :class:`~decimal.Decimal` exactly (fixed point, trailing
+    zeros dropped: this is how drivers write a value quantised with
+    :func:`handlab.devices.safety.quantise`), floats with up to 6 decimals (no exponent), str
+    as is.
+
+    Raises
+    ------
+    LineProtocolError
+        A bool, a non-finite number, or text that is not printable ASCII without spaces.
+    """
     if isinstance(value, bool):
         raise LineProtocolError(f"a protocol field cannot be a bool; got {value!r}")
     if isinstance(value, int):
+        if value.bit_length() > 64:
+            raise LineProtocolError(f"a protocol field is at most a 64-bit integer; got "
+                                    f"{shown(value)}")
         return str(value)
+    if isinstance(value, Decimal):
+        if not value.is_finite():
+            raise LineProtocolError(f"a protocol field must be a finite number; got {value!r}")
+        return _plain(format(value, "f"))
     if isinstance(value, float):
-        text = f"{value:.6f}".rstrip("0").rstrip(".")
-        return "0" if text in ("-0", "") else text
+        if not math.isfinite(value):
+            raise LineProtocolError(f"a protocol field must be a finite number; got {value!r}")
+        return _plain(f"{value:.6f}")
     text = str(value)
     if not text or any(c == " " or c == "*" or not 0x20 < ord(c) < 0x7F for c in text):
         raise LineProtocolError(f"a protocol field must be printable ASCII without spaces or "

@@ -20,7 +20,7 @@ import numpy as np
 from ..base import ProstheticHand
 from ..errors import DeviceIOError, DeviceValueError
 from ..hitdlr import INSTRUCTION_FRAMES
-from ..safety import ProstheticHandLimits
+from ..safety import ProstheticHandLimits, WireStep
 from .device import SerialDevice
 from .hand import HAND_SAFE_ACTIONS
 from .lineproto import LineProtocolError
@@ -56,6 +56,8 @@ class SerialProstheticHand(SerialDevice, ProstheticHand):
 
     driver = "hitdlr-hand"
     kind = "hand"
+    #: ``CLOSE`` carries N m with three decimals (PROTOCOLS.md 4.5)
+    wire_steps = {"max_torque_nm": WireStep("0.001", "N m")}
 
     def __init__(self, port: str, *, role: str = "hand",
                  motors: Sequence[str] = ("thumb", "index", "others"),
@@ -133,7 +135,7 @@ class SerialProstheticHand(SerialDevice, ProstheticHand):
         self._send("PRESHAPE", grasp_type)
 
     def _write_close(self, torques_nm: list[float]) -> None:
-        self._send("CLOSE", *(round(t, 3) for t in torques_nm))
+        self._send("CLOSE", *(self._wire_decimal("max_torque_nm", t) for t in torques_nm))
 
     def _write_open_hand(self) -> None:
         self._send("OPEN", key="MOVE")
@@ -174,10 +176,11 @@ class SerialProstheticHand(SerialDevice, ProstheticHand):
             return False
         from handlab.models.esf import GRASP_SPLITS
 
+        held_back = self.blocked_commands + self.rate_limited
         self.preshape(name)
         cap = self.limits.max_torque_nm
-        wanted = [cap * share for share in GRASP_SPLITS[name]]
-        return self.close_fingers(wanted) == self.limits.clip_torques(wanted)
+        self.close_fingers([cap * share for share in GRASP_SPLITS[name]])
+        return self.blocked_commands + self.rate_limited == held_back
 
     @property
     def firmware_max_torque_nm(self) -> float | None:

@@ -13,7 +13,7 @@ from typing import Any
 
 from ..base import GloveActuator, SampleBlock
 from ..errors import DeviceIOError
-from ..safety import GloveLimits
+from ..safety import GloveLimits, WireStep
 from .device import SerialDevice
 from .lineproto import LineProtocolError
 
@@ -50,6 +50,8 @@ class SerialSoftGlove(SerialDevice, GloveActuator):
 
     driver = "soft-glove"
     kind = "soft-glove"
+    #: ``F`` carries newtons with two decimals (PROTOCOLS.md 4.1)
+    wire_steps = {"max_finger_force_n": WireStep("0.01", "N")}
 
     def __init__(self, port: str, *, role: str = "glove",
                  fingers: Sequence[str] = ("thumb", "index", "middle"),
@@ -85,7 +87,7 @@ class SerialSoftGlove(SerialDevice, GloveActuator):
         return values
 
     def _write_forces(self, forces_n: list[float]) -> None:
-        self._send("F", *(round(f, 2) for f in forces_n))
+        self._send("F", *(self._wire_decimal("max_finger_force_n", f) for f in forces_n))
 
     def safe_state(self) -> None:
         """0 N on every finger, sent before anything still queued."""

@@ -13,7 +13,7 @@ from typing import Any
 
 from ..base import ElectrotactileStimulator
 from ..errors import DeviceIOError
-from ..safety import StimulationCommand, StimulationLimits
+from ..safety import StimulationCommand, StimulationLimits, WireStep
 from .device import SerialDevice
 
 __all__ = ["SerialStimulator"]
@@ -46,6 +46,11 @@ class SerialStimulator(SerialDevice, ElectrotactileStimulator):
 
     driver = "stimulator"
     kind = "stimulator"
+    #: ``STIM`` carries Hz and mA and V with two decimals, the duty with four (PROTOCOLS.md 4.3)
+    wire_steps = {"max_frequency_hz": WireStep("0.01", "Hz"),
+                  "max_duty": WireStep("0.0001", "of the cycle"),
+                  "max_current_ma": WireStep("0.01", "mA"),
+                  "max_voltage_v": WireStep("0.01", "V")}
 
     def __init__(self, port: str, *, role: str = "stimulator",
                  channels: Sequence[str] = ("A", "B", "C"),
@@ -83,9 +88,10 @@ class SerialStimulator(SerialDevice, ElectrotactileStimulator):
                                 "limits in the session script to the stimulator's")
 
     def _write_channel(self, command: StimulationCommand) -> None:
-        c = command
-        self._send("STIM", c.channel, round(c.frequency_hz, 2), round(c.duty, 4),
-                   round(c.current_ma, 2), round(c.voltage_v, 2), key=f"STIM{c.channel}")
+        c, w = command, self._wire_decimal
+        self._send("STIM", c.channel, w("max_frequency_hz", c.frequency_hz),
+                   w("max_duty", c.duty), w("max_current_ma", c.current_ma),
+                   w("max_voltage_v", c.voltage_v), key=f"STIM{c.channel}")
 
     def off(self) -> None:
         """Every channel off (one ``OFF``, sent before anything queued)."""

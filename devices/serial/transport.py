@@ -32,7 +32,8 @@ from handlab.models.checks import INVALID_VALUE, check_positive
 
 from ..base import SampleBlock
 from ..errors import DeviceError, DeviceIOError, DeviceTypeError, DeviceValueError
-from .lineproto import PROTOCOL_VERSION, LineAssembler, LineProtocolError, format_line, parse_line
+from .lineproto import (MAX_LINE_BYTES, PROTOCOL_VERSION, LineAssembler, LineProtocolError,
+                        format_field, format_line, parse_line)
 
 __all__ = ["LineTransport", "SampleBuffer", "DeviceIdentity"]
 
@@ -42,6 +43,15 @@ _READ_TIMEOUT_S = 0.01
 _BOOT_PING_S = 0.2
 _MAX_QUEUE = 32
 _CLOSE_FLUSH_S = 1.0
+
+
+def _check_fields(tag: str, args: tuple[Any, ...]) -> None:
+    """Raise :class:`LineProtocolError` now for a command the I/O thread could not format
+    (a non-finite number, a bool, a field with a space, a line too long)."""
+    n = sum(len(format_field(a)) + 1 for a in (tag, *args)) + 6 + 4   # " SEQ" and "*CS\n"
+    if n > MAX_LINE_BYTES:
+        raise LineProtocolError(f"{tag}: a command of about {n} bytes; the protocol allows at "
+                                f"most {MAX_LINE_BYTES}")
 
 
 #: ``_positive(param, value)``: ``value`` as a float > 0, or a DeviceValueError naming ``param``
@@ -262,7 +272,14 @@ class LineTransport:
         ``coalesce`` is a key: a queued, not yet sent command with the same key is dropped and
         this one queued last (set-points, where only the latest matters, e.g. ``"F"`` or
         ``"STIM1"``).
+
+        Raises
+        ------
+        LineProtocolError
+            A field cannot be written on the line (checked here, on the caller's thread, so
+            that a bad field never reaches the I/O thread).
         """
+        _check_fields(tag, args)
         return self._enqueue(_Outgoing(tag, args, None, coalesce), urgent)
 
     def request(self, tag: str, *args: Any) -> list[str]:
@@ -274,6 +291,7 @@ class LineTransport:
         """
         if threading.current_thread() is self._thread:
             raise DeviceIOError(f"{self.role}: request() cannot run on the serial I/O thread")
+        _check_fields(tag, args)
         fut: concurrent.futures.Future = concurrent.futures.Future()
         if not self._enqueue(_Outgoing(tag, args, fut), False):
             raise DeviceIOError(f"{self.role}: cannot send {tag} to {self.port}: the device is "

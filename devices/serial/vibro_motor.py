@@ -12,7 +12,7 @@ from collections.abc import Callable
 from typing import Any
 
 from ..base import VibrotactileActuator
-from ..safety import VibrationLimits
+from ..safety import VibrationLimits, WireStep
 from .device import SerialDevice
 
 __all__ = ["SerialVibrationMotor"]
@@ -37,6 +37,8 @@ class SerialVibrationMotor(SerialDevice, VibrotactileActuator):
 
     driver = "vibro-motor"
     kind = "vibro-motor"
+    #: ``VIB`` carries whole milliseconds (PROTOCOLS.md 4.4)
+    wire_steps = {"max_on_s": WireStep("0.001", "s")}
 
     def __init__(self, port: str, *, role: str = "vibration",
                  limits: VibrationLimits | None = None,
@@ -52,7 +54,7 @@ class SerialVibrationMotor(SerialDevice, VibrotactileActuator):
         return float(ident.extra[0]) / 1000 if ident is not None and ident.extra else None
 
     def _write_vibrate(self, on_s: float) -> None:
-        self._send("VIB", int(round(on_s * 1000)))
+        self._send("VIB", self._wire_count("max_on_s", on_s))        # steps of 1 ms
 
     def safe_state(self) -> None:
         """Motor off now, before anything still queued."""

@@ -172,7 +172,8 @@ class SimProstheticHand(ProstheticHand):
         self.sent: list[list[float]] = []
 
     def _write_preshape(self, grasp_type: str) -> None:
-        self._h.get().preshape(grasp_type)
+        if self._h.world is not None:
+            self._h.world.preshape(grasp_type)
 
     def _write_close(self, torques_nm: list[float]) -> None:
         self.sent.append(torques_nm)
@@ -180,7 +181,8 @@ class SimProstheticHand(ProstheticHand):
             self._h.world.close(torques_nm)
 
     def _write_open_hand(self) -> None:
-        self._h.get().open_hand()
+        if self._h.world is not None:
+            self._h.world.open_hand()
 
     def positions(self) -> np.ndarray:
         return self._h.get().positions()

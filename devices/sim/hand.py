@@ -108,13 +108,22 @@ class SimHandModel:
         self._normals = np.asarray(obj.normals, dtype=float)
 
     def command(self, qdot_joint_rad_s: list[float]) -> None:
-        """Joint velocity references, n_fingers * joints_per_finger floats (rad/s)."""
+        """Joint velocity references, n_fingers * joints_per_finger floats (rad/s).
+
+        Each finger follows the mean of its joints' references, kept between their smallest
+        and largest: the rounding of a float sum can put the mean of three references at the
+        velocity cap a bit above it (``(0.1 + 0.1 + 0.1) / 3`` is 0.10000000000000002), and a
+        simulated hand must hold to the cap like a real one.
+        """
         j = self.p.joints_per_finger
         v = qdot_joint_rad_s
-        if j == 3:
-            self.qdot_ref = [(v[i] + v[i + 1] + v[i + 2]) / 3.0 for i in range(0, 15, 3)]
-        else:
-            self.qdot_ref = [sum(v[i * j:(i + 1) * j]) / j for i in range(len(FINGERS))]
+        out = []
+        for i in range(0, len(FINGERS) * j, j):
+            joints = v[i:i + j]
+            lo, hi = min(joints), max(joints)
+            m = (joints[0] + joints[1] + joints[2]) / 3.0 if j == 3 else sum(joints) / j
+            out.append(lo if m < lo else (hi if m > hi else m))
+        self.qdot_ref = out
 
     def step(self) -> None:
         qmax, dt, a = self.p.max_closure_rad, self.dt, self._alpha

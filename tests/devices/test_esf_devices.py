@@ -76,7 +76,13 @@ def _within_caps(cmd: StimulationCommand) -> None:
 def test_no_request_reaches_the_wire_above_the_caps(raw, grades, current, voltage) -> None:
     stim = _Stim(current_ma=current, voltage_v=voltage)
     for ch, f, d, i, v in raw:
-        stim.request(ch, f, d, i, v)
+        index = ch if isinstance(ch, int) else "ABC".index(ch)
+        try:
+            stim.request(ch, f, d, i, v)
+        except DeviceError:      # a value that is not a number: the channel went off first
+            assert stim.wire[-1] == StimulationCommand(index, 0.0, 0.0, 0.0, 0.0)
+            assert any(not isinstance(x, (int, float)) or isinstance(x, bool)
+                       for x in (f, d, i, v))
     try:
         stim.set_grades(grades)
     except DeviceError:
@@ -157,7 +163,8 @@ def test_hand_rejects_wrong_lengths_and_grasp_types() -> None:
     with pytest.raises(DeviceError, match=r"hand: unknown grasp type 'fist'; expected one of "
                                           r"grasp, hook, pinch"):
         hand.preshape("fist")
-    assert hand.wire == []
+    # each refusal took the closing force off first, and nothing else reached the hand
+    assert hand.wire == [("close", [0.0, 0.0, 0.0])] * 2
 
 
 def test_hand_safe_state_stops_squeezing_without_opening() -> None:

@@ -36,7 +36,7 @@ def test_gripper_rejects_unknown_commands(name: object) -> None:
     with pytest.raises(DeviceError, match=r"gripper: unknown gripper command .*; expected one of "
                                           r"'open', 'close', 'release'"):
         g.command(name, 0.0)  # type: ignore[arg-type]
-    assert g.received == [] and g.log == []
+    assert g.received == ["hold"] and g.log == []     # stopped where it is, then refused
 
 
 @pytest.mark.parametrize("t", [math.nan, math.inf, "soon", None])
@@ -44,6 +44,7 @@ def test_gripper_rejects_a_bad_time(t: object) -> None:
     g, _ = _gripper()
     with pytest.raises(DeviceError, match="is not a finite number of seconds"):
         g.command("open", t)  # type: ignore[arg-type]
+    assert g.received == ["hold"] and g.log == []
 
 
 def test_gripper_rate_limit() -> None:

@@ -44,8 +44,9 @@ def test_glove_forces_are_capped_before_the_wire(start: Callable) -> None:
         assert glove.firmware_max_force_n == 30.0
         assert glove.command_forces([5.0, 50.0, -3.0]) == [5.0, 8.0, 0.0]
         assert wait_for(lambda: emu.forces == [5.0, 8.0, 0.0])
-        assert glove.command_forces([math.nan, math.inf, 2.3449]) == [0.0, 0.0, 2.3449]
-        assert wait_for(lambda: emu.forces == [0.0, 0.0, 2.34])     # two decimals on the wire
+        # two decimals on the wire, rounded down: what is returned is what was sent
+        assert glove.command_forces([math.nan, math.inf, 2.3479]) == [0.0, 0.0, 2.34]
+        assert wait_for(lambda: emu.forces == [0.0, 0.0, 2.34])
         with pytest.raises(DeviceError, match=r"2 finger forces for fingers \['thumb', "
                                               r"'index', 'middle'\]; expected one each"):
             glove.command_forces([1.0, 2.0])
