@@ -122,6 +122,33 @@ class ELMClassifier(ClassifierMixin, BaseEstimator):
             self.output_weights_ = np.linalg.solve(gram, h.T @ targets)
         return self
 
+    def to_state(self) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+        """The fitted classifier as data, for :mod:`handlab.models.persist`.
+
+        Returns
+        -------
+        params : dict
+            The constructor parameters and ``n_features_in_``.
+        arrays : dict of str to ndarray
+            ``classes_``, ``input_weights_``, ``biases_`` and ``output_weights_``.
+        """
+        check_is_fitted(self)
+        params = {**self.get_params(), "n_features_in_": self.n_features_in_}
+        arrays = {k: getattr(self, k) for k in ("classes_", "input_weights_", "biases_",
+                                                 "output_weights_")}
+        return params, arrays
+
+    @classmethod
+    def from_state(cls, params: dict[str, Any], arrays: dict[str, np.ndarray]) -> ELMClassifier:
+        """The fitted classifier of :meth:`to_state`'s ``(params, arrays)``; it scores and
+        predicts exactly as the one that was stored."""
+        clf = cls(**{k: params[k] for k in cls().get_params()})
+        clf._validated_params()
+        clf.n_features_in_ = int(params["n_features_in_"])
+        for key in ("classes_", "input_weights_", "biases_", "output_weights_"):
+            setattr(clf, key, arrays[key])
+        return clf
+
     def decision_function(self, X: Any) -> np.ndarray:
         """Output-layer scores ``H beta``.
 

@@ -85,7 +85,7 @@ import numpy as np
 from .errors import ModelError
 
 if TYPE_CHECKING:                      # scikit-learn is imported by the functions that fit
-    from sklearn.svm import SVC
+    from .svm import PatternSVC
 
 __all__ = [
     "DOFS",
@@ -262,11 +262,15 @@ def split_recording(x: Any, threshold_v: float = 0.5, transient_samples: int = 2
 # -- the SVM ------------------------------------------------------------------------------------
 
 
-def make_svm(C: float = 2.0**6, gamma: float = 2.0**-3) -> SVC:
-    """The paper's classifier: RBF-kernel SVC, one-vs-one (n (n - 1) / 2 binary machines)."""
-    from sklearn.svm import SVC
+def make_svm(C: float = 2.0**6, gamma: float = 2.0**-3) -> PatternSVC:
+    """The paper's classifier: RBF-kernel SVC, one-vs-one (n (n - 1) / 2 binary machines).
 
-    return SVC(kernel="rbf", C=C, gamma=gamma, decision_function_shape="ovo")
+    A :class:`~handlab.models.svm.PatternSVC`: an SVC that keeps its training samples, so that
+    a session can store it as data and load it again.
+    """
+    from .svm import PatternSVC
+
+    return PatternSVC(kernel="rbf", C=C, gamma=gamma, decision_function_shape="ovo")
 
 
 def _spread(idx: np.ndarray, k: int) -> np.ndarray:
@@ -313,7 +317,7 @@ def fit_pattern_svm(X: Any, y: Any, groups: Any, *,
                     gamma_exponents: Sequence[int] = SVM_GAMMA_EXPONENTS,
                     search_max_samples: int = SEARCH_MAX_SAMPLES,
                     fit_max_samples: int | None = FIT_MAX_SAMPLES,
-                    ) -> tuple[SVC, dict[str, Any], np.ndarray]:
+                    ) -> tuple[PatternSVC, dict[str, Any], np.ndarray]:
     """Choose C and gamma by grid search, then fit the SVM.
 
     The search is a leave-one-group-out cross-validation (one group = one repetition of every
@@ -341,8 +345,9 @@ def fit_pattern_svm(X: Any, y: Any, groups: Any, *,
 
     Returns
     -------
-    svm : sklearn.svm.SVC
-        Fitted, ``decision_function_shape="ovo"``.
+    svm : PatternSVC
+        Fitted, ``decision_function_shape="ovo"`` (an :class:`sklearn.svm.SVC` that keeps its
+        training samples, see :mod:`handlab.models.svm`).
     info : dict
         ``C, gamma, log2_C, log2_gamma, cv_accuracy, n_search, n_fit, n_classes,
         n_binary_classifiers``.

@@ -274,6 +274,29 @@ class PostureCompensator:
         self._coef_list = coef.tolist()
         return self
 
+    # ----------------------------------------------------------------------- stored form
+    def to_state(self) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+        """The fitted compensator as data, for :mod:`handlab.models.persist`.
+
+        Returns
+        -------
+        params : dict
+            ``form``.
+        arrays : dict of str to ndarray
+            ``mu_vertical_`` and ``mu_horizontal_`` (``coef_`` follows from them).
+        """
+        self._fitted_coef()
+        return {"form": self.form}, {"mu_vertical_": self.mu_vertical_,
+                                     "mu_horizontal_": self.mu_horizontal_}
+
+    @classmethod
+    def from_state(cls, params: dict[str, Any],
+                   arrays: dict[str, np.ndarray]) -> PostureCompensator:
+        """The fitted compensator of :meth:`to_state`'s ``(params, arrays)``
+        (:meth:`from_means`, so every check of a fit applies)."""
+        return cls.from_means(arrays["mu_vertical_"], arrays["mu_horizontal_"],
+                              form=params["form"])
+
     # ----------------------------------------------------------------------- transform
     def _fitted_coef(self) -> list[float]:
         coef = getattr(self, "_coef_list", None)

@@ -520,6 +520,52 @@ class RBFNetworkRegressor(RegressorMixin, BaseEstimator):
             km = KMeans(n_clusters=k, init="k-means++", n_init=1, random_state=seed).fit(X)
         return np.ascontiguousarray(km.cluster_centers_, dtype=np.float64)
 
+    # ----------------------------------------------------------------------- stored form
+    _STATE_SCALARS = ("n_features_in_", "n_centers_", "y_mean_", "y_scale_", "intercept_",
+                      "best_loss_", "n_iter_")
+    _STATE_ARRAYS = ("mean_", "scale_", "centers_", "widths_", "weights_")
+
+    def to_state(self) -> tuple[dict[str, Any], dict[str, np.ndarray | None]]:
+        """The fitted network as data, for :mod:`handlab.models.persist`.
+
+        Returns
+        -------
+        params : dict
+            The constructor parameters and the fitted scalars (names ending in ``_``).
+        arrays : dict of str to ndarray or None
+            ``mean_``, ``scale_``, ``centers_``, ``widths_``, ``weights_``, ``loss_curve_``
+            and ``validation_loss_curve_`` (None without early stopping).
+        """
+        check_is_fitted(self)
+        params = {**self.get_params(), **{k: getattr(self, k) for k in self._STATE_SCALARS}}
+        arrays: dict[str, np.ndarray | None] = {k: getattr(self, k) for k in self._STATE_ARRAYS}
+        arrays["loss_curve_"] = np.asarray(self.loss_curve_, dtype=np.float64)
+        val = self.validation_loss_curve_
+        arrays["validation_loss_curve_"] = None if val is None else np.asarray(val, np.float64)
+        return params, arrays
+
+    @classmethod
+    def from_state(cls, params: dict[str, Any],
+                   arrays: dict[str, np.ndarray]) -> RBFNetworkRegressor:
+        """The fitted network of :meth:`to_state`'s ``(params, arrays)``; it predicts exactly
+        as the one that was stored."""
+        net = cls(**{k: params[k] for k in cls().get_params()})
+        net._validated_params()
+        if not np.all(arrays["widths_"] > 0):
+            raise ModelError("widths_ must be > 0 (Gaussian widths)")
+        net.n_features_in_ = int(params["n_features_in_"])
+        net.n_centers_ = int(params["n_centers_"])
+        net.n_iter_ = int(params["n_iter_"])
+        for key in ("y_mean_", "y_scale_", "intercept_", "best_loss_"):
+            setattr(net, key, float(params[key]))
+        for key in cls._STATE_ARRAYS:
+            setattr(net, key, arrays[key])
+        net.loss_curve_ = arrays["loss_curve_"].tolist()
+        val = arrays.get("validation_loss_curve_")
+        net.validation_loss_curve_ = None if val is None else val.tolist()
+        net._prepare_predict_one()
+        return net
+
     # ----------------------------------------------------------------------- predict
     def _prepare_predict_one(self) -> None:
         """Precompute the per-tick constants (plain arrays, nothing the user must see)."""

@@ -235,13 +235,51 @@ class _ActivationDecoder(RegressorMixin, BaseEstimator):
         return S
 
     def _finish_fit(self, X: np.ndarray, Y: np.ndarray, weights: np.ndarray, m: int) -> None:
-        mixing = mixing_matrix(m)
-        control = mixing @ weights
-        self.mixing_ = mixing
+        self._set_fitted(weights, mixing_matrix(m) @ weights,
+                         float(np.sqrt(np.mean((X @ weights.T - Y) ** 2))))
+
+    def _set_fitted(self, weights: np.ndarray, control: np.ndarray,
+                    activation_rmse: float) -> None:
+        self.mixing_ = mixing_matrix(weights.shape[0])
         self.control_weights_ = control
-        self.activation_rmse_ = float(np.sqrt(np.mean((X @ weights.T - Y) ** 2)))
+        self.activation_rmse_ = activation_rmse
         self._control_columns = [tuple(col) for col in control.T.tolist()]
         self._weights = weights
+
+    # ----------------------------------------------------------------------- stored form
+    #: The fitted arrays :meth:`to_state` gives, and the one that maps X to the activations.
+    _STATE_ARRAYS: tuple[str, ...] = ("S_",)
+    _ACTIVATION_WEIGHTS = "S_"
+
+    def to_state(self) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+        """The fitted decoder as data, for :mod:`handlab.models.persist`.
+
+        Returns
+        -------
+        params : dict
+            The constructor parameters, ``n_features_in_`` and ``activation_rmse_``.
+        arrays : dict of str to ndarray
+            ``S_`` (and ``B_``, ``W_`` for NMF+LR) and ``control_weights_``; ``mixing_``
+            follows from ``n_movements``.
+        """
+        check_is_fitted(self)
+        params = {**self.get_params(), "n_features_in_": self.n_features_in_,
+                  "activation_rmse_": self.activation_rmse_}
+        arrays = {k: getattr(self, k) for k in (*self._STATE_ARRAYS, "control_weights_")}
+        return params, arrays
+
+    @classmethod
+    def from_state(cls, params: dict[str, Any], arrays: dict[str, np.ndarray]) -> Any:
+        """The fitted decoder of :meth:`to_state`'s ``(params, arrays)``; it predicts exactly
+        as the one that was stored."""
+        dec = cls(**{k: params[k] for k in cls().get_params()})
+        _check_n_movements(dec.n_movements)
+        for key in cls._STATE_ARRAYS:
+            setattr(dec, key, arrays[key])
+        dec.n_features_in_ = int(params["n_features_in_"])
+        dec._set_fitted(arrays[cls._ACTIVATION_WEIGHTS], arrays["control_weights_"],
+                        float(params["activation_rmse_"]))
+        return dec
 
     # ----------------------------------------------------------------------- predict
     def activations(self, X: Any) -> np.ndarray:
@@ -444,6 +482,9 @@ class NMFLRDecoder(_ActivationDecoder):
         Root-mean-square error of the activation estimates over the calibration data.
     n_features_in_ : int
     """
+
+    _STATE_ARRAYS = ("S_", "B_", "W_")
+    _ACTIVATION_WEIGHTS = "W_"
 
     def __init__(self, n_movements: int = 4, alpha: float = 0.0) -> None:
         self.n_movements = n_movements

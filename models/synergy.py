@@ -317,6 +317,48 @@ class SynergyDecoder(TransformerMixin, BaseEstimator):
         self.n_iter_ = int(nmf.n_iter_)
         return self
 
+    # ----------------------------------------------------------------------- stored form
+    def to_state(self) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+        """The fitted decoder as data, for :mod:`handlab.models.persist`.
+
+        Returns
+        -------
+        params : dict
+            The constructor parameters and the fitted scalars (names ending in ``_``).
+        arrays : dict of str to ndarray
+            ``synergies_``, ``pinv_`` and ``sigma_weights_``.
+        """
+        check_is_fitted(self)
+        params = self.get_params()
+        for key in ("n_features_in_", "extensor_index_", "flexor_index_", "c_scale_",
+                    "c_offset_", "sigma_bias_", "reconstruction_err_", "n_iter_"):
+            params[key] = getattr(self, key)
+        arrays = {k: getattr(self, k) for k in ("synergies_", "pinv_", "sigma_weights_")}
+        return params, arrays
+
+    @classmethod
+    def from_state(cls, params: dict[str, Any], arrays: dict[str, np.ndarray]) -> SynergyDecoder:
+        """The fitted decoder of :meth:`to_state`'s ``(params, arrays)``; it decodes exactly
+        as the one that was stored."""
+        hyper = {k: params[k] for k in cls().get_params()}
+        hyper["sigma_range"] = tuple(hyper["sigma_range"])
+        dec = cls(**hyper)
+        dec._validated_params(int(params["n_features_in_"]))
+        for key in ("extensor_index_", "flexor_index_"):
+            if not 0 <= params[key] < dec.n_synergies:
+                raise ModelError(f"{key} must index one of the {dec.n_synergies} synergies, got "
+                                 f"{params[key]!r}")
+        dec.n_features_in_ = int(params["n_features_in_"])
+        dec.extensor_index_ = int(params["extensor_index_"])
+        dec.flexor_index_ = int(params["flexor_index_"])
+        dec.n_iter_ = int(params["n_iter_"])
+        for key in ("c_scale_", "c_offset_", "sigma_bias_", "reconstruction_err_"):
+            setattr(dec, key, float(params[key]))
+        dec.synergies_ = arrays["synergies_"]
+        dec.pinv_ = arrays["pinv_"]
+        dec.sigma_weights_ = arrays["sigma_weights_"]
+        return dec
+
     # ----------------------------------------------------------------------- online
     def transform(self, X: Any) -> np.ndarray:
         """Neural drives U(t) = pinv(S_M) E(t) for every sample (eq. 3).

@@ -11,7 +11,7 @@ import pytest
 
 from handlab.analysis.datasets.errors import DatasetError
 from handlab.analysis.errors import AnalysisError
-from handlab.analysis.stats import MissingCellsError, StatsError
+from handlab.analysis.stats import DuplicateRowsError, MissingCellsError, StatsError
 from handlab.devices.errors import DeviceError, DeviceIOError, DeviceTypeError, DeviceValueError
 from handlab.devices.myo import MyoProtocolError
 from handlab.devices.serial.lineproto import LineProtocolError
@@ -24,7 +24,7 @@ from handlab.sessions.errors import RunError, StoreError
 #: A bad value or type passed in: a ValueError or TypeError, not an OSError.
 ARGUMENT_ERRORS = [ModelError, PatternError, DeviceValueError, DeviceTypeError, MyoProtocolError,
                    LineError, LineProtocolError, ProtocolError, AnalysisError, StatsError,
-                   MissingCellsError, DatasetError]
+                   MissingCellsError, DuplicateRowsError, DatasetError]
 #: A device, a link or a file failed: an OSError, not a ValueError.
 IO_FAULTS = [DeviceIOError, StoreError]
 #: Neither: the root of the device errors (never raised itself) and a session that cannot run.
@@ -36,6 +36,12 @@ NOT_ERRORS = {
     "handlab.protocols.context.TrialFailed": "a trial's outcome, recorded by the runner",
     "handlab.protocols.context.EmergencyStopped": "a stop request (a KeyboardInterrupt)",
     "handlab.devices.serial.emulator_base.Refuse": "an emulated device's ERR reply",
+    "handlab.devices.commands.Uninterpretable": "a command check's finding, raised to the "
+                                                "role as a DeviceTypeError after the safe output",
+    "handlab.devices.commands.WrongCount": "a command check's finding, raised to the role as a "
+                                           "DeviceValueError after the safe output",
+    "handlab.analysis.power_tests.Excluded": "a drawn cohort that cannot be analysed, counted "
+                                             "as lost by the power analysis",
 }
 
 
@@ -76,6 +82,7 @@ def test_the_families_nest_as_documented() -> None:
     assert issubclass(PatternError, ModelError)
     assert issubclass(StatsError, AnalysisError) and issubclass(DatasetError, AnalysisError)
     assert issubclass(MissingCellsError, StatsError)
+    assert issubclass(DuplicateRowsError, StatsError)
     assert issubclass(RunError, RuntimeError)
     for cls in (MyoProtocolError, LineError, LineProtocolError):
         assert issubclass(cls, DeviceValueError)
