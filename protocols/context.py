@@ -6,14 +6,14 @@ import logging
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, Protocol as TypingProtocol
 
-import numpy as np
-
-from handlab.devices.base import Device
-from handlab.devices.clock import Clock
-
 from .plan import PlanEntry
 
 if TYPE_CHECKING:
+    import numpy as np
+
+    from handlab.devices.base import Device
+    from handlab.devices.clock import Clock
+
     from .schema.protocol import Protocol
 
 __all__ = ["Prompter", "ModelStore", "Rig", "Recorder", "TrialContext", "TrialFailed",
@@ -67,11 +67,18 @@ class Rig(TypingProtocol):
         """Every actuator to its safe state."""
 
 
+#: Rows a stream reserves before its first sample (2**20: 1 h at about 290 Hz); a longer or
+#: faster stream grows, so a long trial at a high rate never asks for all its memory at once.
+_PREALLOCATED_ROWS = 2**20
+
+
 class _Buffer:
     __slots__ = ("data", "t", "n", "units", "channels", "rate_hz")
 
     def __init__(self, n_channels: int, units: str, channels: list[str], rate_hz: float | None,
                  dtype: type, capacity: int) -> None:
+        import numpy as np
+
         self.data = np.empty((max(capacity, 16), n_channels), dtype=dtype)
         self.t = np.empty(max(capacity, 16))
         self.n = 0
@@ -80,6 +87,8 @@ class _Buffer:
         self.rate_hz = rate_hz
 
     def _grow(self, need: int) -> None:
+        import numpy as np
+
         cap = max(need, 2 * len(self.t))
         data = np.empty((cap, self.data.shape[1]), dtype=self.data.dtype)
         data[: self.n] = self.data[: self.n]
@@ -111,9 +120,15 @@ class Recorder:
         self.events: list[tuple[float, str, str, dict[str, Any] | None]] = []
 
     def stream(self, name: str, channels: list[str], units: str, rate_hz: float | None,
-               *, dtype: type = np.float64, expected_s: float = 60.0) -> _Buffer:
-        cap = int(expected_s * rate_hz) + 16 if rate_hz else 256
-        buf = _Buffer(len(channels), units, channels, rate_hz, dtype, cap)
+               *, dtype: type | None = None, expected_s: float = 60.0) -> _Buffer:
+        """A new stream of ``len(channels)`` columns (``dtype``: float64 unless given), with room
+        for ``expected_s`` of samples at ``rate_hz`` (at most ``_PREALLOCATED_ROWS`` rows are
+        reserved up front; the buffer grows beyond)."""
+        import numpy as np
+
+        cap = min(int(expected_s * rate_hz) + 16, _PREALLOCATED_ROWS) if rate_hz else 256
+        buf = _Buffer(len(channels), units, channels, rate_hz,
+                      np.float64 if dtype is None else dtype, cap)
         self._streams[name] = buf
         return buf
 
@@ -160,6 +175,8 @@ class TrialContext:
         """The trial's ``emg`` stream for an EMG role (float32, its channel labels)."""
         spec = self.protocol.roles[role]
         labels = spec.channel_labels or [f"ch{i}" for i in range(spec.channels)]
+        import numpy as np
+
         return self.recorder.stream("emg", labels, spec.units, spec.rate_hz, dtype=np.float32,
                                     expected_s=expected_s)
 

@@ -3,8 +3,10 @@
 Every module of this package defines one or more kinds (spec, checks, metrics and the code
 that runs them, see :mod:`.base`) and registers them with :func:`register_kind`. Importing the
 package imports every module in it, so adding a trial kind means adding one module here. The
-modules import their numerical dependencies (scipy, scikit-learn, the decoders) only when a
-trial runs, so loading a protocol stays cheap.
+modules import their numerical dependencies (numpy, scipy, scikit-learn, the decoders and the
+rest of :mod:`handlab.models`) inside the functions that run a trial, never at module level,
+so loading and validating a protocol stays cheap: ``handlab validate`` imports numpy only for a
+spec whose default value comes from :mod:`handlab.models` (the pattern SVM's sample caps).
 """
 
 from __future__ import annotations

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Literal
 
-from ..schema.base import Frozen, PositiveFloat
+from ..schema.base import Frozen, Seconds
 from .base import TrialKind, TrialOutcome, register_kind
 
 __all__ = ["InstructTrial", "RestTrial", "InstructKind", "RestKind"]
@@ -15,14 +15,14 @@ class InstructTrial(Frozen):
 
     kind: Literal["instruct"]
     text: str
-    duration_s: PositiveFloat = 5.0
+    duration_s: Seconds = 5.0
 
 
 class RestTrial(Frozen):
     """The subject rests; the experimenter may end the rest early."""
 
     kind: Literal["rest"]
-    duration_s: PositiveFloat
+    duration_s: Seconds
     text: str = "Rest."
 
 

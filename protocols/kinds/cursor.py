@@ -7,15 +7,13 @@ import math
 from collections.abc import Iterator
 from typing import Annotated, Any, Literal
 
-import numpy as np
 from pydantic import Field
-
-from handlab.models.posture import PostureCompensator, forearm_angle_one
 
 from ..context import TrialContext, TrialFailed
 from ..errors import did_you_mean
 from ..loop import tick_loop
-from ..schema.base import Frozen, NonNegativeFloat, PositiveFloat, PositiveInt
+from ..bounds import MAX_ITEMS
+from ..schema.base import Count, Frozen, NonNegativeSeconds, Repetitions, Seconds
 from .base import Metric, TrialKind, TrialOutcome, check_named, register_kind
 
 __all__ = ["ScreenGuidedCalibrationTrial", "ReachTargetTrial", "HoldPostureTrial",
@@ -29,10 +27,10 @@ class ScreenGuidedCalibrationTrial(Frozen):
 
     kind: Literal["screen-guided-calibration"]
     instruction: str = "Follow the bar: contract as strongly as it shows, then relax."
-    repetitions: PositiveInt = 3
-    ramp_s: PositiveFloat = 1.0
-    hold_s: PositiveFloat = 2.0
-    rest_s: PositiveFloat = 2.0
+    repetitions: Repetitions = 3
+    ramp_s: Seconds = 1.0
+    hold_s: Seconds = 2.0
+    rest_s: Seconds = 2.0
     forearm_angle_rad: float = Field(1.5707963267948966, ge=0, le=3.1415926535897931)
     fit: bool = True
 
@@ -44,13 +42,13 @@ class ReachTargetTrial(Frozen):
     kind: Literal["reach-target"]
     decoder: str | None = None
     distance: Annotated[float, Field(gt=0, le=1)] | None = None
-    n_targets: PositiveInt = 16
-    angles_rad: list[float] | None = None
+    n_targets: Count = 16
+    angles_rad: list[float] | None = Field(None, max_length=MAX_ITEMS)
     target_order: Literal["random", "fixed"] = "random"
     target_radius: Annotated[float, Field(gt=0, lt=1)] = 0.15
-    dwell_s: PositiveFloat = 0.5
-    timeout_s: PositiveFloat = 10.0
-    rest_s: NonNegativeFloat = 4.0
+    dwell_s: Seconds = 0.5
+    timeout_s: Seconds = 10.0
+    rest_s: NonNegativeSeconds = 4.0
     compensation: Literal["on", "off"] | None = None
     forearm_angle_rad: float | None = Field(None, ge=0, le=3.1415926535897931)
 
@@ -60,10 +58,10 @@ class HoldPostureTrial(Frozen):
 
     kind: Literal["hold-posture"]
     decoder: str | None = None
-    duration_s: PositiveFloat = 5.0
+    duration_s: Seconds = 5.0
     compensation: Literal["on", "off"] | None = None
     forearm_angle_rad: float | None = Field(None, ge=0, le=3.1415926535897931)
-    settle_s: NonNegativeFloat = 2.0
+    settle_s: NonNegativeSeconds = 2.0
 
 
 CALIBRATION_DATA = "calibration-data"
@@ -145,6 +143,8 @@ class ScreenGuidedCalibrationKind(TrialKind):
                    "to fit")
 
     def run(self) -> TrialOutcome:
+        import numpy as np
+
         ctx, s = self.ctx, self.spec
         emg_role, imu_role, screen_role = _roles(ctx)
         emg, screen = ctx.device(emg_role), ctx.device(screen_role)
@@ -216,6 +216,10 @@ class ScreenGuidedCalibrationKind(TrialKind):
         return TrialOutcome(summary=summary)
 
     def _fit(self, current: dict[str, Any]) -> dict[str, Any]:
+        import numpy as np
+
+        from handlab.models.posture import PostureCompensator
+
         ctx = self.ctx
         datasets = [d for d in ctx.models.load_models(ctx.entry.subject, CALIBRATION_DATA)]
         datasets.append(current)
@@ -252,6 +256,8 @@ class _CursorPipeline:
 
     def __init__(self, ctx: TrialContext, decoder_name: str, compensation: bool,
                  total_s: float) -> None:
+        import numpy as np
+
         emg_role, imu_role, screen_role = _roles(ctx)
         self.ctx = ctx
         self.emg = ctx.device(emg_role)
@@ -278,6 +284,10 @@ class _CursorPipeline:
             self.imu.read()
 
     def tick(self, t: float) -> tuple[float, float]:
+        import numpy as np
+
+        from handlab.models.posture import forearm_angle_one
+
         blk = self.emg.read()
         if len(blk.t_s):
             self.envelope = self.chain.process(blk.data)[-1]
@@ -334,6 +344,8 @@ class ReachTargetKind(TrialKind):
                    "key or as a block factor")
 
     def run(self) -> TrialOutcome:
+        import numpy as np
+
         ctx, s = self.ctx, self.spec
         cond = ctx.entry.conditions
         decoder = s.decoder or str(cond["decoder"])

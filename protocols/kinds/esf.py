@@ -45,7 +45,7 @@ from handlab.models.esf import grade_for_force, grade_table, split_force
 from ..context import TrialContext
 from ..errors import did_you_mean
 from ..loop import tick_loop
-from ..schema.base import Frozen, PositiveFloat
+from ..schema.base import Frozen, PositiveFloat, Seconds
 from ..schema.sections import ESF_CONDITIONS, EsfSpec
 from .base import Metric, TrialKind, TrialOutcome, check_named, register_kind
 
@@ -62,14 +62,14 @@ class EsfGraspTrial(Frozen):
     kind: Literal["esf-grasp"]
     object: str | None = None
     condition: Literal["NESF", "WESF", "WVM"] | None = None
-    slot_s: PositiveFloat = 360.0
-    preshape_s: PositiveFloat = 1.0
-    close_timeout_s: PositiveFloat = 8.0
+    slot_s: Seconds = 360.0
+    preshape_s: Seconds = 1.0
+    close_timeout_s: Seconds = 8.0
     close_rate_per_s: PositiveFloat = 0.25
     max_closure: PositiveFloat = 1.2
-    stop_after_s: PositiveFloat = 0.3
-    lift_hold_s: PositiveFloat = 2.0
-    release_s: PositiveFloat = 1.0
+    stop_after_s: Seconds = 0.3
+    lift_hold_s: Seconds = 2.0
+    release_s: Seconds = 1.0
     slip_position_rad: PositiveFloat = 0.15
 
     @model_validator(mode="after")

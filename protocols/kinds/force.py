@@ -8,15 +8,12 @@ import warnings
 from collections.abc import Iterator
 from typing import TYPE_CHECKING, Any, Literal
 
-import numpy as np
 from pydantic import Field
-
-from handlab.models.control import SynergyVelocityController
-from handlab.models.feedback import DutyCycleModulator, VibrotactileLaw
 
 from ..context import TrialContext, TrialFailed
 from ..loop import tick_loop
-from ..schema.base import Finger, Frozen, PositiveFloat, PositiveInt
+from ..bounds import MAX_ITEMS
+from ..schema.base import Finger, Frozen, PositiveFloat, Repetitions, Seconds
 from .base import Metric, TrialKind, TrialOutcome, check_named, register_kind
 
 if TYPE_CHECKING:
@@ -31,23 +28,23 @@ class SynergyCalibrationTrial(Frozen):
 
     kind: Literal["synergy-calibration"]
     instruction: str = "Open and close your hand fully, twice."
-    cycles: PositiveInt = 2
-    rest_s: PositiveFloat = 2.0
-    open_s: PositiveFloat = 2.0
-    close_s: PositiveFloat = 2.0
+    cycles: Repetitions = 2
+    rest_s: Seconds = 2.0
+    open_s: Seconds = 2.0
+    close_s: Seconds = 2.0
 
 
 class TrackForceLevelsTrial(Frozen):
     """Grasp the object and regulate a fingertip force through a sequence of levels."""
 
     kind: Literal["track-force-levels"]
-    levels_n: list[PositiveFloat] = Field(min_length=1)
-    level_duration_s: PositiveFloat
+    levels_n: list[PositiveFloat] = Field(min_length=1, max_length=MAX_ITEMS)
+    level_duration_s: Seconds
     tolerance_n: PositiveFloat
     finger: Finger = "thumb"
     object: str | None = None
-    grasp_timeout_s: PositiveFloat = 30.0
-    release_timeout_s: PositiveFloat = 10.0
+    grasp_timeout_s: Seconds = 30.0
+    release_timeout_s: Seconds = 10.0
 
 
 DECODER_MODEL = "decoder"
@@ -69,6 +66,8 @@ class SynergyCalibrationKind(TrialKind):
         import handlab.models.synergy  # noqa: F401
 
     def run(self) -> TrialOutcome:
+        import numpy as np
+
         ctx, s = self.ctx, self.spec
         dec_spec = ctx.protocol.decoder
         if dec_spec is None:
@@ -173,6 +172,8 @@ class TrackForceLevelsKind(TrialKind):
                    f"'{protocol.controller.output}'; force_sensors = {hand.force_sensors}")
 
     def run(self) -> TrialOutcome:
+        import numpy as np
+
         ctx, s = self.ctx, self.spec
         p = ctx.protocol
         obj_name = s.object or str(ctx.entry.conditions["object"])
@@ -251,6 +252,11 @@ class _ForcePipeline:
     """EMG -> signal chain -> synergy decoder -> dead zone / gain -> hand; force -> feedback."""
 
     def __init__(self, ctx: TrialContext, spec: TrackForceLevelsTrial, total_s: float) -> None:
+        import numpy as np
+
+        from handlab.models.control import SynergyVelocityController
+        from handlab.models.feedback import DutyCycleModulator, VibrotactileLaw
+
         p = ctx.protocol
         dec, ctl, fb = p.decoder, p.controller, p.feedback
         self.ctx = ctx
@@ -276,8 +282,9 @@ class _ForcePipeline:
         self.r_ctrl = rec.stream("control", ["sigma_input", "sigma", "target_n", "nu",
                                              "error_sign"], "mixed", ctx.control_rate_hz,
                                  expected_s=total_s)
+        # float64, as sent: a float32 copy of a velocity at its cap can lie above the cap
         self.r_cmd = rec.stream("hand_command", [f"qdot_{i}" for i in range(self.hand.n_joints)],
-                                "rad/s", ctx.control_rate_hz, dtype=np.float32, expected_s=total_s)
+                                "rad/s", ctx.control_rate_hz, expected_s=total_s)
         self.r_vib = rec.stream("vibration", ["on_s"], "s", None)
         self.last_forces = [0.0] * len(self.sensing)
         self._axes_starts = range(0, 3 * len(self.sensing), 3)
@@ -292,6 +299,8 @@ class _ForcePipeline:
         self.ctx.recorder.event(self.ctx.clock.now(), "cue", cue, {"text": text})
 
     def stop_feedback(self) -> None:
+        from handlab.models.feedback import DutyCycleModulator
+
         self.vib.safe_state()
         self.mod = DutyCycleModulator(period_s=self.mod.period_s)
         self._sign = None

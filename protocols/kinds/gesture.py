@@ -26,19 +26,19 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterator
-from typing import Annotated, Any, Literal
+from typing import TYPE_CHECKING, Annotated, Any, Literal
 
-import numpy as np
 from pydantic import Field
-
-from handlab.models.gesture import gripper_command, majority_vote
 
 from ..context import TrialContext, TrialFailed
 from ..errors import did_you_mean
 from ..loop import tick_loop
-from ..schema.base import Frozen, NonNegativeFloat, PositiveFloat, PositiveInt
+from ..schema.base import Frozen, NonNegativeSeconds, Repetitions, Seconds
 from ..schema.sections import GestureName
 from .base import Metric, TrialKind, TrialOutcome, check_named, register_kind
+
+if TYPE_CHECKING:
+    import numpy as np
 
 __all__ = ["GestureCalibrationTrial", "GestureTrial", "GestureCalibrationKind", "GestureKind",
            "MODEL_NAME", "make_gesture_model"]
@@ -52,10 +52,10 @@ class GestureCalibrationTrial(Frozen):
 
     kind: Literal["gesture-calibration"]
     instruction: str = "Make each gesture shown on the screen and hold it until it changes."
-    repetitions: PositiveInt = 5
-    settle_s: NonNegativeFloat = 1.5
-    record_s: PositiveFloat = 3.0
-    rest_s: NonNegativeFloat = 2.0
+    repetitions: Repetitions = 5
+    settle_s: NonNegativeSeconds = 1.5
+    record_s: Seconds = 3.0
+    rest_s: NonNegativeSeconds = 2.0
     test_fraction: Annotated[float, Field(ge=0, lt=1)] = 0.3
 
 
@@ -68,9 +68,9 @@ class GestureTrial(Frozen):
 
     kind: Literal["gesture"]
     gesture: GestureName | None = None
-    settle_s: NonNegativeFloat = 1.5
-    hold_s: PositiveFloat = 2.0
-    rest_s: NonNegativeFloat = 1.0
+    settle_s: NonNegativeSeconds = 1.5
+    hold_s: Seconds = 2.0
+    rest_s: NonNegativeSeconds = 1.0
     handover: bool = False
 
 
@@ -131,6 +131,8 @@ class _Glove:
 
 
 def _scores(model: Any, X: np.ndarray, n_classes: int) -> np.ndarray:
+    import numpy as np
+
     s = np.asarray(model.decision_function(X), dtype=float)
     if s.ndim == 1:                            # two classes: score of class 1 minus class 0
         s = np.column_stack([-0.5 * s, 0.5 * s])
@@ -162,6 +164,8 @@ class GestureCalibrationKind(TrialKind):
         yield from _needs_section(spec, protocol, key)
 
     def run(self) -> TrialOutcome:
+        import numpy as np
+
         ctx, s = self.ctx, self.spec
         gestures = list(ctx.protocol.gesture.gestures)
         per = s.settle_s + s.record_s + s.rest_s
@@ -263,6 +267,10 @@ class GestureKind(TrialKind):
             yield f"{key}.handover: a hand-over needs a gripper (gesture.output)"
 
     def run(self) -> TrialOutcome:
+        import numpy as np
+
+        from handlab.models.gesture import gripper_command, majority_vote
+
         ctx, s = self.ctx, self.spec
         g = ctx.protocol.gesture
         gestures = list(g.gestures)

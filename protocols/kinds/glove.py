@@ -4,18 +4,17 @@ online estimation (verification and comparison), reference force and AAN grasps.
 from __future__ import annotations
 
 from collections.abc import Iterator
-from typing import Annotated, Any, Literal
+from typing import TYPE_CHECKING, Annotated, Any, Literal
 
-import numpy as np
 from pydantic import Field
-
-from handlab.models.assist import AssistController
-from handlab.models.pairing import pair_emg_fsr
 
 from ..context import TrialContext, TrialFailed
 from ..loop import tick_loop
-from ..schema.base import Frozen, PositiveFloat, PositiveInt
+from ..schema.base import Frozen, SampleCount, Seconds
 from .base import Metric, TrialKind, TrialOutcome, check_named, register_kind
+
+if TYPE_CHECKING:
+    import numpy as np
 
 __all__ = ["EstimatorCalibrationTrial", "GraspEstimateTrial", "ReferenceForceTrial",
            "AssistGraspTrial", "EstimatorCalibrationKind", "GraspEstimateKind",
@@ -29,9 +28,9 @@ class EstimatorCalibrationTrial(Frozen):
 
     kind: Literal["estimator-calibration"]
     object: str | None = None
-    duration_s: PositiveFloat = 500.0
-    n_train: PositiveInt = 900
-    n_holdout: PositiveInt = 100
+    duration_s: Seconds = 500.0
+    n_train: SampleCount = 900
+    n_holdout: SampleCount = 100
     instruction: str = "Press the object from both sides, varying your strength."
 
 
@@ -41,7 +40,7 @@ class GraspEstimateTrial(Frozen):
     kind: Literal["grasp-estimate"]
     phase: Literal["verification", "comparison"]
     object: str | None = None
-    duration_s: PositiveFloat = 60.0
+    duration_s: Seconds = 60.0
 
 
 class ReferenceForceTrial(Frozen):
@@ -49,7 +48,7 @@ class ReferenceForceTrial(Frozen):
 
     kind: Literal["reference-force"]
     object: str | None = None
-    duration_s: PositiveFloat = 20.0
+    duration_s: Seconds = 20.0
     source: Literal["fsr", "emg", "auto"] = "auto"
     poor_contact_ratio: Annotated[float, Field(gt=0, lt=1)] = 0.5
 
@@ -59,7 +58,7 @@ class AssistGraspTrial(Frozen):
 
     kind: Literal["aan-grasp"]
     object: str | None = None
-    duration_s: PositiveFloat = 60.0
+    duration_s: Seconds = 60.0
     grasp: Literal["palmar", "pincer"] | None = None
 
 
@@ -96,6 +95,8 @@ class _Recording:
     """Drains EMG and FSR every tick into the trial's streams."""
 
     def __init__(self, ctx: TrialContext, total_s: float) -> None:
+        import numpy as np
+
         emg_role, glove_role, screen_role = _roles(ctx)
         self.ctx = ctx
         self.emg = ctx.device(emg_role)
@@ -126,6 +127,8 @@ class _Recording:
 
     def rms_now(self) -> np.ndarray | None:
         """EMG RMS over the last ``window`` samples (None until the window is full)."""
+        import numpy as np
+
         n = self.r_emg.n
         if n < self.window:
             return None
@@ -133,6 +136,8 @@ class _Recording:
         return np.sqrt(np.mean(x * x, axis=0))
 
     def pairs(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        from handlab.models.pairing import pair_emg_fsr
+
         return pair_emg_fsr(self.r_emg.t[: self.r_emg.n], self.r_emg.data[: self.r_emg.n],
                             self.r_fsr.t[: self.r_fsr.n], self.r_fsr.data[: self.r_fsr.n],
                             window=self.window)
@@ -150,6 +155,8 @@ def _object(ctx: TrialContext, spec_object: str | None) -> str:
 
 
 def _mse(a: np.ndarray, b: np.ndarray) -> float:
+    import numpy as np
+
     return float(np.mean((np.asarray(a) - np.asarray(b)) ** 2)) if len(a) else float("nan")
 
 
@@ -180,6 +187,8 @@ class EstimatorCalibrationKind(TrialKind):
                    f"{rate:g} Hz; duration_s is {spec.duration_s:g}")
 
     def run(self) -> TrialOutcome:
+        import numpy as np
+
         ctx, s = self.ctx, self.spec
         name = _object(ctx, s.object)
         est = ctx.protocol.estimator
@@ -245,6 +254,8 @@ class GraspEstimateKind(TrialKind):
         yield from _glove_problems(spec, protocol, block, key)
 
     def run(self) -> TrialOutcome:
+        import numpy as np
+
         ctx, s = self.ctx, self.spec
         name = _object(ctx, s.object)
         rbf = ctx.models.load_model(ctx.entry.subject, RBF_MODEL)
@@ -280,6 +291,8 @@ class ReferenceForceKind(TrialKind):
         yield from _glove_problems(spec, protocol, block, key)
 
     def run(self) -> TrialOutcome:
+        import numpy as np
+
         ctx, s = self.ctx, self.spec
         name = _object(ctx, s.object)
         rbf = ctx.models.load_model(ctx.entry.subject, RBF_MODEL)
@@ -319,6 +332,10 @@ class AssistGraspKind(TrialKind):
             yield f"{key}: an aan-grasp trial needs an [assist] section"
 
     def run(self) -> TrialOutcome:
+        import numpy as np
+
+        from handlab.models.assist import AssistController
+
         ctx, s = self.ctx, self.spec
         p = ctx.protocol
         name = _object(ctx, s.object)

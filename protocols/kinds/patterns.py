@@ -13,26 +13,42 @@ trial, in file order, each contributing its ``repetitions``.
 from __future__ import annotations
 
 from collections.abc import Iterator
-from typing import Annotated, Any, Literal
+from typing import TYPE_CHECKING, Annotated, Any, Literal
 
-import numpy as np
 from pydantic import Field, model_validator
 
-# models.patterns loads scikit-learn only when it fits, so that its defaults are cheap to read
-from handlab.models.patterns import (DOFS, FIT_MAX_SAMPLES, RELAXATION, SEARCH_MAX_SAMPLES,
-                                     fit_pattern_svm, pattern_state, split_recording,
-                                     success_ratios)
-
+from ..bounds import MAX_ITEMS, MAX_SAMPLES
 from ..context import TrialContext, TrialFailed
 from ..loop import tick_loop
-from ..schema.base import Frozen, NonNegativeFloat, PositiveFloat, PositiveInt
+from ..schema.base import Frozen, NonNegativeSeconds, PositiveFloat, Repetitions, Seconds
 from .base import Metric, TrialKind, TrialOutcome, register_kind
+
+if TYPE_CHECKING:
+    import numpy as np
 
 __all__ = ["MotionPatternCalibrationTrial", "MotionPatternSvmTrial",
            "MotionPatternCalibrationKind", "MotionPatternSvmKind", "GROUP_DATA", "SVM_MODEL",
            "session_index", "session_key", "describe_pattern", "ROWS"]
 
 _USED_PATTERNS = [1, 2, 7, 9, 10, 15, 19, 24, 26, 27]
+#: An exponent of 2 for the SVM's C or gamma: 2**-30 to 2**30 (about 1e-9 to 1e9), well beyond
+#: any useful value (the paper searches 2**2 to 2**8 and 2**-4 to 2**2).
+_Exponent = Annotated[int, Field(ge=-30, le=30)]
+_Samples = Annotated[int, Field(ge=20, le=MAX_SAMPLES)]
+
+
+# handlab.models.patterns (and numpy) is imported when a trial runs or a default is needed, so
+# that validating other protocols does not load it
+def _search_max_samples() -> int:
+    from handlab.models.patterns import SEARCH_MAX_SAMPLES
+
+    return SEARCH_MAX_SAMPLES
+
+
+def _fit_max_samples() -> int:
+    from handlab.models.patterns import FIT_MAX_SAMPLES
+
+    return FIT_MAX_SAMPLES
 
 
 class MotionPatternCalibrationTrial(Frozen):
@@ -47,11 +63,11 @@ class MotionPatternCalibrationTrial(Frozen):
     """
 
     kind: Literal["motion-pattern-calibration"]
-    group: PositiveInt | None = None
+    group: Repetitions | None = None
     patterns: list[Annotated[int, Field(ge=1, le=27)]] = Field(
-        default_factory=lambda: list(_USED_PATTERNS), min_length=1)
-    record_s: PositiveFloat = 5.0
-    prepare_s: NonNegativeFloat = 2.0
+        default_factory=lambda: list(_USED_PATTERNS), min_length=1, max_length=MAX_ITEMS)
+    record_s: Seconds = 5.0
+    prepare_s: NonNegativeSeconds = 2.0
     instruction: str = ("Relax; at the go signal perform the pattern shown, hold it, then "
                         "relax again.")
 
@@ -76,15 +92,18 @@ class MotionPatternSvmTrial(Frozen):
     """
 
     kind: Literal["motion-pattern-svm"]
-    train_groups: list[PositiveInt] = Field(default_factory=lambda: [1, 2, 3, 4], min_length=2)
-    proof_group: PositiveInt = 5
+    train_groups: list[Repetitions] = Field(default_factory=lambda: [1, 2, 3, 4], min_length=2,
+                                            max_length=MAX_ITEMS)
+    proof_group: Repetitions = 5
     threshold_v: PositiveFloat = 0.5
-    transient_samples: Annotated[int, Field(ge=0)] = 25
-    c_exponents: list[int] = Field(default_factory=lambda: list(range(2, 9)), min_length=1)
-    gamma_exponents: list[int] = Field(default_factory=lambda: list(range(-4, 3)), min_length=1)
-    search_max_samples: Annotated[int, Field(ge=20)] = SEARCH_MAX_SAMPLES
-    fit_max_samples: Annotated[int, Field(ge=20)] | None = FIT_MAX_SAMPLES
-    table6_session: PositiveInt = 5
+    transient_samples: Annotated[int, Field(ge=0, le=MAX_SAMPLES)] = 25
+    c_exponents: list[_Exponent] = Field(default_factory=lambda: list(range(2, 9)), min_length=1,
+                                         max_length=MAX_ITEMS)
+    gamma_exponents: list[_Exponent] = Field(default_factory=lambda: list(range(-4, 3)),
+                                             min_length=1, max_length=MAX_ITEMS)
+    search_max_samples: _Samples = Field(default_factory=_search_max_samples)
+    fit_max_samples: _Samples | None = Field(default_factory=_fit_max_samples)
+    table6_session: Repetitions = 5
 
     @model_validator(mode="after")
     def _groups(self) -> "MotionPatternSvmTrial":
@@ -109,6 +128,8 @@ _STATE_WORDS = {0: "relaxed", -1: "extended", 1: "flexed"}
 
 def describe_pattern(number: int) -> str:
     """E.g. ``'pattern 19: thumb extended, index relaxed, others flexed'``."""
+    from handlab.models.patterns import DOFS, pattern_state
+
     state = pattern_state(number)
     return f"pattern {number}: " + ", ".join(f"{d} {_STATE_WORDS[v]}" for d, v in zip(DOFS, state))
 
@@ -172,6 +193,10 @@ class MotionPatternCalibrationKind(TrialKind):
                    "its 'group' key or as a block factor 'group'")
 
     def run(self) -> TrialOutcome:
+        import numpy as np
+
+        from handlab.models.patterns import pattern_state
+
         ctx, s = self.ctx, self.spec
         emg_role, screen_role = _roles(ctx)
         emg, screen = ctx.device(emg_role), ctx.device(screen_role)
@@ -238,12 +263,18 @@ class _Sets:
     """The data sets of a session's recordings, stacked per clustering."""
 
     def __init__(self, groups: dict[int, dict[str, Any]], threshold_v: float, L: int) -> None:
+        from handlab.models.patterns import split_recording
+
         self.groups = groups
         self.split = {(g, p): split_recording(x, threshold_v, L)
                       for g, d in groups.items() for p, x in d["recordings"].items()}
 
     def stack(self, clustering: str, groups: list[int]) -> tuple[np.ndarray, np.ndarray,
                                                                  np.ndarray]:
+        import numpy as np
+
+        from handlab.models.patterns import RELAXATION
+
         X, y, G = [], [], []
         for g in groups:
             for p, x in self.groups[g]["recordings"].items():
@@ -324,6 +355,10 @@ class MotionPatternSvmKind(TrialKind):
         return {g: found[g] for g in need}
 
     def run(self) -> TrialOutcome:
+        import numpy as np
+
+        from handlab.models.patterns import RELAXATION, fit_pattern_svm, success_ratios
+
         ctx, s = self.ctx, self.spec
         key, index = session_key(ctx), session_index(ctx)
         sets = _Sets(self._groups(key), s.threshold_v, s.transient_samples)

@@ -6,6 +6,7 @@ from typing import Annotated, Literal
 
 from pydantic import Field, model_validator
 
+from ..bounds import MAX_ITEMS
 from .base import Frozen, PositiveFloat
 
 __all__ = ["ObjectSpec"]
@@ -15,7 +16,7 @@ class ObjectSpec(Frozen):
     """An object handed to the subject or the hand. Sizes in millimetres."""
 
     shape: Literal["box", "cylinder", "sphere", "other"]
-    size_mm: list[PositiveFloat] | None = None
+    size_mm: list[PositiveFloat] | None = Field(None, max_length=MAX_ITEMS)
     radius_mm: PositiveFloat | None = None
     weight_g: PositiveFloat | None = None
     material: str | None = None

@@ -13,7 +13,8 @@ from typing import Annotated, Literal, Union
 from pydantic import Field, model_validator
 
 from ..kinds import trial_kinds
-from .base import Frozen, NonNegativeFloat, PositiveFloat, PositiveInt, Slug
+from ..bounds import MAX_INTEGER, MAX_ITEMS, MAX_SUBJECTS
+from .base import ControlRateHz, Frozen, NonNegativeSeconds, RateHz, Repetitions, Slug
 from .objects import ObjectSpec
 from .roles import RoleSpec
 from .sections import (AssistControllerSpec, CursorDecoderSpec, EsfSpec, ForceEstimatorSpec,
@@ -44,8 +45,8 @@ class ProtocolInfo(Frozen):
     source: str | None = None
     version: str = "1"
     description: str = ""
-    control_rate_hz: PositiveFloat
-    subjects_planned: PositiveInt | None = None
+    control_rate_hz: ControlRateHz
+    subjects_planned: Annotated[int, Field(gt=0, le=MAX_SUBJECTS)] | None = None
 
 
 class SimulationSpec(Frozen):
@@ -58,19 +59,24 @@ class SimulationSpec(Frozen):
     """
 
     world: str
-    roles: list[str] | None = None
+    roles: list[str] | None = Field(None, max_length=MAX_ITEMS)
+
+
+#: An integer factor level (a larger integer is taken as a float).
+_Level = Annotated[int, Field(ge=-MAX_INTEGER, le=MAX_INTEGER)]
 
 
 class Block(Frozen):
     """A block: the cells of its factors, each run ``repetitions`` times, in a given order."""
 
     id: Slug
-    factors: dict[str, list[str | float | int]] = Field(default_factory=dict)
+    factors: dict[str, Annotated[list[str | float | _Level], Field(max_length=MAX_ITEMS)]] = \
+        Field(default_factory=dict, max_length=MAX_ITEMS)
     order: Literal["fixed", "random", "latin-square", "permutation"] = "fixed"
-    repetitions: PositiveInt = 1
-    rest_after_s: NonNegativeFloat = 0.0
+    repetitions: Repetitions = 1
+    rest_after_s: NonNegativeSeconds = 0.0
     rest_text: str = "Rest."
-    trials: list[TrialSpec] = Field(min_length=1)
+    trials: list[TrialSpec] = Field(min_length=1, max_length=MAX_ITEMS)
 
     @model_validator(mode="after")
     def _factors(self) -> "Block":
@@ -101,11 +107,11 @@ class AnalysisSpec(Frozen):
     ``sse_sample_rate_hz`` the rate at which the force-tracking SSE is summed.
     """
 
-    metrics: list[str] | None = None
-    report: list[str] = Field(default_factory=list)
+    metrics: list[str] | None = Field(None, max_length=MAX_ITEMS)
+    report: list[str] = Field(default_factory=list, max_length=MAX_ITEMS)
     alpha: Annotated[float, Field(gt=0, lt=1)] = 0.05
-    sse_sample_rate_hz: PositiveFloat = 100.0
-    anova: list[AnovaSpec] = Field(default_factory=list)
+    sse_sample_rate_hz: RateHz = 100.0
+    anova: list[AnovaSpec] = Field(default_factory=list, max_length=MAX_ITEMS)
 
 
 #: The sections that may name roles, checked against ``[roles]`` by the loader.
@@ -118,10 +124,10 @@ class Protocol(Frozen):
 
     protocol: ProtocolInfo
     simulation: SimulationSpec | None = None
-    roles: dict[str, RoleSpec] = Field(min_length=1)
-    signal: dict[str, SignalSpec] = Field(default_factory=dict)
+    roles: dict[str, RoleSpec] = Field(min_length=1, max_length=MAX_ITEMS)
+    signal: dict[str, SignalSpec] = Field(default_factory=dict, max_length=MAX_ITEMS)
     decoder: SynergyDecoderSpec | None = None
-    decoders: dict[str, CursorDecoderSpec] = Field(default_factory=dict)
+    decoders: dict[str, CursorDecoderSpec] = Field(default_factory=dict, max_length=MAX_ITEMS)
     compensation: PostureCompensationSpec | None = None
     controller: SynergyVelocityControllerSpec | None = None
     estimator: ForceEstimatorSpec | None = None
@@ -129,8 +135,8 @@ class Protocol(Frozen):
     feedback: VibrotactileErrorFeedbackSpec | None = None
     gesture: GestureRecognitionSpec | None = None
     esf: EsfSpec | None = None
-    objects: dict[str, ObjectSpec] = Field(default_factory=dict)
-    blocks: list[Block] = Field(min_length=1)
+    objects: dict[str, ObjectSpec] = Field(default_factory=dict, max_length=MAX_ITEMS)
+    blocks: list[Block] = Field(min_length=1, max_length=MAX_ITEMS)
     analysis: AnalysisSpec = Field(default_factory=AnalysisSpec)
 
     def trial_kinds(self) -> list[str]:

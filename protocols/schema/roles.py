@@ -10,7 +10,9 @@ from typing import Annotated, Literal, Union
 
 from pydantic import Field, model_validator
 
-from .base import FINGERS, Finger, Frozen, NonNegativeFloat, PositiveFloat, PositiveInt
+from ..bounds import MAX_ITEMS
+from .base import (FINGERS, Channels, Count, Finger, Frozen, NonNegativeSeconds, PositiveFloat,
+                   RateHz, Seconds)
 
 __all__ = ["EmgRole", "HandRole", "VibrotactileRole", "GloveRole", "ImuRole", "DisplayRole",
            "SmartGloveRole", "GripperRole", "StimulatorRole", "ProstheticHandRole",
@@ -19,8 +21,8 @@ __all__ = ["EmgRole", "HandRole", "VibrotactileRole", "GloveRole", "ImuRole", "D
 
 class EmgRole(Frozen):
     kind: Literal["emg"]
-    channels: PositiveInt
-    rate_hz: PositiveFloat
+    channels: Channels
+    rate_hz: RateHz
     channel_labels: list[str] | None = None
     units: Literal["V", "normalised", "int8"] = "V"
 
@@ -37,16 +39,16 @@ class EmgRole(Frozen):
 class HandRole(Frozen):
     kind: Literal["hand"]
     fingers: list[Finger] = Field(default_factory=lambda: list(FINGERS), min_length=1)
-    joints_per_finger: PositiveInt = 3
+    joints_per_finger: Count = 3
     force_sensors: list[Finger] = Field(default_factory=list)
     force_axes: Literal[1, 3] = 3
-    force_rate_hz: PositiveFloat = 100.0
+    force_rate_hz: RateHz = 100.0
 
 
 class VibrotactileRole(Frozen):
     kind: Literal["vibrotactile"]
-    period_s: PositiveFloat = 1.0
-    motors: PositiveInt = 1
+    period_s: Seconds = 1.0
+    motors: Count = 1
 
 
 class GloveRole(Frozen):
@@ -57,19 +59,20 @@ class GloveRole(Frozen):
     fingers: list[Literal["thumb", "index", "middle"]] = Field(
         default_factory=lambda: ["thumb", "index", "middle"], min_length=1)
     fsr_range_n: PositiveFloat = 20.0
-    fsr_rate_hz: PositiveFloat = 2.0
+    fsr_rate_hz: RateHz = 2.0
 
 
 class ImuRole(Frozen):
     kind: Literal["imu"]
-    rate_hz: PositiveFloat = 50.0
+    rate_hz: RateHz = 50.0
     channels: list[str] = Field(default_factory=lambda: ["qw", "qx", "qy", "qz", "ax", "ay",
-                                                         "az", "gx", "gy", "gz"])
+                                                         "az", "gx", "gy", "gz"],
+                                max_length=MAX_ITEMS)
 
 
 class DisplayRole(Frozen):
     kind: Literal["display"]
-    shows: list[str] = Field(default_factory=list)
+    shows: list[str] = Field(default_factory=list, max_length=MAX_ITEMS)
 
 
 class SmartGloveRole(Frozen):
@@ -85,7 +88,7 @@ class SmartGloveRole(Frozen):
     flex_full_scale_v: PositiveFloat = 2.048
     fsr_finger: Literal["thumb"] = "thumb"
     fsr_adc_bits: Literal[10] = 10
-    rate_hz: PositiveFloat = 50.0
+    rate_hz: RateHz = 50.0
 
     @model_validator(mode="after")
     def _fingers(self) -> "SmartGloveRole":
@@ -112,10 +115,10 @@ class StimulatorRole(Frozen):
     kind: Literal["stimulator"]
     channels: dict[str, Literal["thumb", "index", "others"]] = Field(
         default_factory=lambda: {"A": "thumb", "B": "index", "C": "others"})
-    carrier_hz: PositiveFloat = 1000.0
+    carrier_hz: RateHz = 1000.0
     current_ma: PositiveFloat = 8.0
     voltage_v: PositiveFloat = 20.0
-    latency_s: NonNegativeFloat = 0.05
+    latency_s: NonNegativeSeconds = 0.05
 
     @model_validator(mode="after")
     def _order(self) -> "StimulatorRole":

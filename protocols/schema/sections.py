@@ -13,7 +13,9 @@ from typing import Annotated, Any, Literal, Union
 
 from pydantic import Field, model_validator
 
-from .base import Finger, Frozen, Section, NonNegativeFloat, Pair, PositiveFloat, PositiveInt
+from ..bounds import MAX_ITEMS, MIN_RATE_HZ
+from .base import (ChannelIndex, Finger, Frozen, ModelSize, NonNegativeFloat, Pair, PositiveFloat,
+                   SampleCount, Section, Seconds, at_least)
 
 __all__ = ["SynergyDecoderSpec", "SupervisedNMFDecoderSpec", "NMFLRDecoderSpec",
            "CursorDecoderSpec", "PostureCompensationSpec", "ForceEstimatorSpec",
@@ -27,10 +29,10 @@ class SynergyDecoderSpec(Section):
 
     kind: Literal["synergy-nmf"]
     input: str = "emg"
-    n_synergies: PositiveInt = 2
+    n_synergies: ModelSize = 2
     sigma_range: Pair = (-0.5, 0.5)
-    flexor_channel: int = Field(0, ge=0)
-    extensor_channel: int = Field(1, ge=0)
+    flexor_channel: ChannelIndex = 0
+    extensor_channel: ChannelIndex = 1
     closing: Literal["flexor", "extensor"] = "flexor"
 
     @model_validator(mode="after")
@@ -95,9 +97,10 @@ class ForceEstimatorSpec(Section):
 
     kind: Literal["emg-force"]
     input: str = "emg"
-    rms_window_samples: PositiveInt = 100
-    rbf_centers: PositiveInt = 60
-    bp_hidden: list[PositiveInt] = Field(default_factory=lambda: [50, 10], min_length=1)
+    rms_window_samples: SampleCount = 100
+    rbf_centers: ModelSize = 60
+    bp_hidden: list[ModelSize] = Field(default_factory=lambda: [50, 10], min_length=1,
+                                       max_length=MAX_ITEMS)
     online: Literal["rbf", "bp"] = "rbf"
 
     def role_refs(self) -> list[tuple[str, str, str]]:
@@ -125,7 +128,8 @@ class SynergyVelocityControllerSpec(Section):
     k_gain_rad_s: PositiveFloat = 2.0
     gamma: PositiveFloat = 10.0
     contact_threshold_n: PositiveFloat = 0.05
-    active_fingers: list[Finger] = Field(default_factory=lambda: ["thumb", "index", "middle"])
+    active_fingers: list[Finger] = Field(default_factory=lambda: ["thumb", "index", "middle"],
+                                         max_length=MAX_ITEMS)
 
     @model_validator(mode="after")
     def _check(self) -> "SynergyVelocityControllerSpec":
@@ -146,7 +150,7 @@ class VibrotactileErrorFeedbackSpec(Section):
     finger: Finger = "thumb"
     beta_n: PositiveFloat = 0.03
     c_norm_n: PositiveFloat = 0.2
-    period_s: PositiveFloat = 1.0
+    period_s: Seconds = 1.0
 
     @model_validator(mode="after")
     def _check(self) -> "VibrotactileErrorFeedbackSpec":
@@ -177,14 +181,15 @@ class GestureRecognitionSpec(Section):
     input: str = "glove"
     output: str | None = "gripper"
     gestures: list[GestureName] = Field(default_factory=lambda: ["relaxed", "fist", "pinch"],
-                                        min_length=2)
-    n_hidden: PositiveInt = 20
+                                        min_length=2, max_length=MAX_ITEMS)
+    n_hidden: ModelSize = 20
     alpha: NonNegativeFloat = 0.0
     scaling: Literal["standard", "none"] = "standard"
     random_state: Annotated[int, Field(ge=0, lt=2**32)] | None = None
     decision: Literal["majority"] = "majority"
     commands: dict[GestureName, Literal["open", "close", "release", "none"]] = Field(
-        default_factory=lambda: {"relaxed": "open", "fist": "none", "pinch": "close"})
+        default_factory=lambda: {"relaxed": "open", "fist": "none", "pinch": "close"},
+        max_length=MAX_ITEMS)
     handover_release_on: GestureName = "pinch"
 
     @model_validator(mode="after")
@@ -210,7 +215,8 @@ class StimulationGradeSpec(Frozen):
     ``[force_low, force_high)`` of base-joint force it codes (``force_high`` omitted: open)."""
 
     grade: Annotated[int, Field(ge=1, le=6)]
-    frequency_hz: Annotated[float, Field(gt=0, le=120)]
+    frequency_hz: Annotated[float, Field(gt=0, le=120),
+                            at_least(MIN_RATE_HZ, "Hz", "one pulse in 1000 s; is it a period?")]
     duty: Annotated[float, Field(gt=0, le=0.3)]
     force_low: NonNegativeFloat
     force_high: PositiveFloat | None = None
@@ -230,7 +236,7 @@ class EsfSpec(Section):
     vibration: str = "vibration"
     emg: str = "emg"
     display: str | None = "screen"
-    flexor_channel: Annotated[int, Field(ge=0)] = 0
+    flexor_channel: ChannelIndex = 0
     flexor_threshold_v: PositiveFloat = 0.5
     contact_torque_nm: PositiveFloat = 0.01
     grades: list[StimulationGradeSpec] = Field(min_length=6, max_length=6)

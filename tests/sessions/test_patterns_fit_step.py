@@ -50,7 +50,7 @@ def step(tmp_path_factory, library_dir):
     script = folder / "session.toml"
     script.write_text(SESSION.format(protocol=folder / "protocol.toml"))
     calls: dict[str, list] = {"fit_pattern_svm": [], "cv": [], "svc_fit": []}
-    real_fit_pattern_svm, real_cv = kp.fit_pattern_svm, mp._cv_scores
+    real_fit_pattern_svm, real_cv = mp.fit_pattern_svm, mp._cv_scores
     svc = type(mp.make_svm())
     real_svc_fit = svc.fit
 
@@ -70,7 +70,8 @@ def step(tmp_path_factory, library_dir):
         return real_svc_fit(self, X, y, *a, **k)
 
     mp_ = pytest.MonkeyPatch()
-    mp_.setattr(kp, "fit_pattern_svm", spy_fit_pattern_svm)
+    # the trial kind imports it from handlab.models.patterns when the trial runs
+    mp_.setattr(mp, "fit_pattern_svm", spy_fit_pattern_svm)
     mp_.setattr(mp, "_cv_scores", spy_cv)
     mp_.setattr(svc, "fit", spy_svc_fit)
     store = folder / "store.sqlite"

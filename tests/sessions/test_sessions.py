@@ -22,7 +22,6 @@ from handlab.models.synergy import SynergyDecoder
 from handlab.protocols.errors import ProtocolError
 from handlab.protocols.kinds.force import DECODER_MODEL
 from handlab.protocols.loader import load_protocol
-from handlab.protocols import LIBRARY_DIR
 from handlab.protocols.plan import expand_plan
 from handlab.sessions.runner import RunError, RunSummary, run_session, software_versions
 from handlab.sessions.schema import load_session
@@ -149,9 +148,8 @@ def test_invalid_session_script(tmp_path, short_session, edits, append, expected
 @pytest.mark.parametrize("ref, looked_for", [
     pytest.param("{folder}/no-such-protocol.toml", "{folder}/no-such-protocol.toml", id="absolute"),
     pytest.param("no-such-protocol.toml", "{folder}/no-such-protocol.toml", id="relative"),
-    pytest.param("library:no-such-protocol", str(LIBRARY_DIR / "no-such-protocol.toml"),
-                 id="library"),
 ])
+# an unknown library: name is refused with the library's list, see test_session_schema_bounds
 def test_missing_protocol_named(tmp_path, short_session, ref, looked_for):
     ref, looked_for = ref.format(folder=tmp_path), looked_for.format(folder=tmp_path)
     path = short_session.write(tmp_path, edits=[
