@@ -82,7 +82,8 @@ def export_csv(store_path: str | Path, out_dir: str | Path, *, sep: str = ",",
         a file or a non-empty folder that is not an export; a session or subject name that is
         not safe as a folder name.
     sessions.store.StoreError
-        The store cannot be opened.
+        The store cannot be opened, or it is damaged (``StoreReader.verify``): nothing
+        is written then.
     """
     if sep not in _SEPARATORS:
         raise AnalysisError(f"Invalid value for the 'sep' parameter. Allowed values are ',' (csv) "
@@ -99,6 +100,7 @@ def export_csv(store_path: str | Path, out_dir: str | Path, *, sep: str = ",",
 
 def _export(reader: StoreReader, out: Path, sep: str, ext: str) -> list[Path]:
     """Write the tables and streams of the store into the (new, empty) folder ``out``."""
+    reader.verify(hold=True).raise_if_damaged("nothing was exported")   # one checked state
     written: list[Path] = []
     trials_path = out / f"trials.{ext}"
     trials = trials_table(reader)

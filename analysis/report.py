@@ -212,7 +212,8 @@ def write_report(store_path: str | Path, out_dir: str | Path, *,
         store has no completed trial of the kinds a section reads; a section cannot be
         written from the data.
     sessions.store.StoreError
-        The store cannot be opened.
+        The store cannot be opened, or it is damaged (``StoreReader.verify``): nothing
+        is written then.
 
     Notes
     -----
@@ -223,6 +224,7 @@ def write_report(store_path: str | Path, out_dir: str | Path, *,
     target = Path(out_dir)
     with StoreReader(store_path) as reader, \
             atomic_output(target, kind="report", overwrite=True) as out:
+        reader.verify(hold=True).raise_if_damaged("no report was written")
         all_sessions = reader.sessions()
         if not all_sessions:
             raise AnalysisError(f"store {str(store_path)!r} holds no session; run one first")

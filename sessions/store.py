@@ -13,7 +13,18 @@ Layout
 ``events``      timestamped events and experimenter prompts with their answers.
 ``streams``     raw and derived streams in chunks: float32/float64 sample blocks with their
                 timestamps (regular streams store ``t0`` and ``rate_hz`` only).
-``models``      trained decoders saved with the session that trained them.
+``models``      trained decoders saved with the session that trained them, as data (JSON
+                parameters and ``.npy`` arrays, :mod:`handlab.models.persist`), never as
+                pickles: loading one runs no code from the store, and a blob it does not
+                recognise (an older pickle included) is refused with a message.
+
+Schema version 2 adds a ``checksum`` (sha256 hex) to every row of ``sessions``, ``subjects``,
+``attempts``, ``results``, ``events`` and ``streams``, written in the same transaction as the
+row (:mod:`handlab.sessions.integrity`); :meth:`StoreReader.verify` checks them with SQLite's
+own integrity check. A version-1 store is migrated when it is opened for writing and read as it
+is (without checksums); a store of a newer schema is refused. One process at a time opens a
+store for writing (:mod:`handlab.sessions.store_lock`); readers take no lock and see only
+committed trials.
 
 Every time is on the session clock in seconds (``*_s``); wall-clock UTC appears only in
 ``sessions.created_utc`` and never in exports.
@@ -21,22 +32,34 @@ Every time is on the session clock in seconds (``*_s``); wall-clock UTC appears 
 
 from __future__ import annotations
 
+import functools
 import json
-import pickle
+import logging
 import sqlite3
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+from urllib.parse import quote
 
 import numpy as np
 
+from handlab.models.errors import ModelError
+from handlab.models.persist import decode_model, encode_model, is_pickle_blob
+
 from .errors import StoreError
+from .integrity import (CHECKSUM_COLUMNS, VerifyReport, checksum_matches, row_checksum,
+                        short_error, sqlite_check, verify_connection)
+from .store_lock import WriterLock
 
 # StoreError is defined in sessions.errors; it is re-exported here for the store's callers
-__all__ = ["StoreError", "Store", "StoreReader", "TrialRecord", "StreamData", "SCHEMA_VERSION"]
+__all__ = ["StoreError", "Store", "StoreReader", "TrialRecord", "StreamData", "VerifyReport",
+           "SCHEMA_VERSION"]
 
-SCHEMA_VERSION = 1
+logger = logging.getLogger(__name__)
+
+#: The schema this handlab writes; it reads this one and version 1 (without checksums).
+SCHEMA_VERSION = 2
 CHUNK_SAMPLES = 10_000
 
 _SCHEMA = """
@@ -52,12 +75,14 @@ CREATE TABLE IF NOT EXISTS sessions (
     devices TEXT NOT NULL,
     plan TEXT NOT NULL,
     created_utc TEXT NOT NULL,
-    status TEXT NOT NULL
+    status TEXT NOT NULL,
+    checksum TEXT
 );
 CREATE TABLE IF NOT EXISTS subjects (
     session_id INTEGER NOT NULL REFERENCES sessions(id),
     subject TEXT NOT NULL,
     profile TEXT,
+    checksum TEXT,
     PRIMARY KEY (session_id, subject)
 );
 CREATE TABLE IF NOT EXISTS attempts (
@@ -70,19 +95,22 @@ CREATE TABLE IF NOT EXISTS attempts (
     status TEXT NOT NULL CHECK (status IN ('running', 'completed', 'failed', 'aborted')),
     started_s REAL NOT NULL, duration_s REAL,
     outcome TEXT, summary TEXT,
+    checksum TEXT,
     UNIQUE (session_id, plan_index, attempt)
 );
 CREATE TABLE IF NOT EXISTS results (
     attempt_id INTEGER NOT NULL REFERENCES attempts(id),
     row INTEGER NOT NULL,
     data TEXT NOT NULL,
+    checksum TEXT,
     PRIMARY KEY (attempt_id, row)
 );
 CREATE TABLE IF NOT EXISTS events (
     id INTEGER PRIMARY KEY,
     session_id INTEGER NOT NULL REFERENCES sessions(id),
     attempt_id INTEGER REFERENCES attempts(id),
-    t_s REAL NOT NULL, kind TEXT NOT NULL, text TEXT NOT NULL, data TEXT
+    t_s REAL NOT NULL, kind TEXT NOT NULL, text TEXT NOT NULL, data TEXT,
+    checksum TEXT
 );
 CREATE TABLE IF NOT EXISTS streams (
     attempt_id INTEGER NOT NULL REFERENCES attempts(id),
@@ -90,6 +118,7 @@ CREATE TABLE IF NOT EXISTS streams (
     n_samples INTEGER NOT NULL, n_channels INTEGER NOT NULL,
     dtype TEXT NOT NULL, units TEXT NOT NULL, channels TEXT NOT NULL,
     t0_s REAL NOT NULL, rate_hz REAL, timestamps BLOB, data BLOB NOT NULL,
+    checksum TEXT,
     PRIMARY KEY (attempt_id, name, chunk)
 );
 CREATE TABLE IF NOT EXISTS models (
@@ -99,9 +128,35 @@ CREATE TABLE IF NOT EXISTS models (
     subject TEXT NOT NULL, name TEXT NOT NULL, kind TEXT NOT NULL,
     params TEXT NOT NULL, blob BLOB NOT NULL
 );
+"""
+_INDEXES = """
 CREATE INDEX IF NOT EXISTS attempts_by_session ON attempts (session_id, plan_index);
 CREATE INDEX IF NOT EXISTS events_by_attempt ON events (attempt_id);
 """
+
+#: The columns of each table in schema 1; schema 2 adds ``checksum`` to the tables of
+#: ``integrity.CHECKSUM_COLUMNS``.
+_COLUMNS_V1: dict[str, tuple[str, ...]] = {
+    "meta": ("key", "value"),
+    "sessions": ("id", "name", "study", "session_text", "session_sha256", "protocol_id",
+                 "protocol_text", "protocol_sha256", "seed", "software", "devices", "plan",
+                 "created_utc", "status"),
+    "subjects": ("session_id", "subject", "profile"),
+    "attempts": ("id", "session_id", "plan_index", "attempt", "subject", "block", "trial", "kind",
+                 "conditions", "status", "started_s", "duration_s", "outcome", "summary"),
+    "results": ("attempt_id", "row", "data"),
+    "events": ("id", "session_id", "attempt_id", "t_s", "kind", "text", "data"),
+    "streams": ("attempt_id", "name", "chunk", "n_samples", "n_channels", "dtype", "units",
+                "channels", "t0_s", "rate_hz", "timestamps", "data"),
+    "models": ("id", "session_id", "attempt_id", "subject", "name", "kind", "params", "blob"),
+}
+
+
+def _columns(version: int) -> dict[str, tuple[str, ...]]:
+    if version < 2:
+        return _COLUMNS_V1
+    return {t: cols + (("checksum",) if t in CHECKSUM_COLUMNS else ())
+            for t, cols in _COLUMNS_V1.items()}
 
 
 @dataclass
@@ -131,27 +186,163 @@ class TrialRecord:
     models: list[tuple[str, str, dict[str, Any], Any]] = field(default_factory=list)
 
 
+def _damaged(text: str) -> bool:
+    low = text.lower()
+    return any(w in low for w in ("malformed", "not a database", "corrupt", "disk i/o"))
+
+
+def _read_failure(path: Path, what: str, exc: Exception) -> str:
+    """One line for a read that SQLite refused: the store, what was read and what to do."""
+    text = short_error(exc)
+    if _damaged(str(exc)):
+        return (f"store {str(path)!r} is damaged: {what} cannot be read ({text}); run handlab "
+                f"verify {path} to see which trials, and restore the store from a backup")
+    return (f"store {str(path)!r}: {what} cannot be read ({text}); check that the file and its "
+            "folder are readable and try again")
+
+
+def _write_failure(path: Path, what: str, exc: Exception, then: str) -> str:
+    """One line for a write that SQLite refused: what was not stored and what to do."""
+    text = short_error(exc)
+    low = text.lower()
+    if "full" in low:
+        advice = "free disk space"
+    elif any(w in low for w in ("readonly", "read-only", "permission", "unable to open")):
+        advice = "make the store file and its folder writable"
+    elif _damaged(text):
+        advice = (f"the store is damaged: run handlab verify {path} and restore it from a "
+                  "backup")
+    elif "locked" in low or "busy" in low:
+        advice = "another program has the store open for writing: close it"
+    else:
+        advice = "check the disk and the store's folder"
+    return (f"store {str(path)!r}: {what} could not be written ({text}); nothing of it was "
+            f"stored and everything committed before is kept; {advice}, then {then}")
+
+
 def _connect(path: Path, *, readonly: bool) -> sqlite3.Connection:
+    if path.is_dir():
+        raise StoreError(f"{str(path)!r} is a folder; expected a handlab store file "
+                         "(the .sqlite file written by handlab run)")
     if readonly:
-        if path.is_dir():
-            raise StoreError(f"{str(path)!r} is a folder; expected a handlab store file "
-                             "(the .sqlite file written by handlab run)")
         if not path.is_file():
             raise StoreError(f"store {str(path)!r} does not exist; run a session first "
                              "(handlab run SESSION.toml --store PATH)")
-        con = sqlite3.connect(f"file:{path}?mode=ro", uri=True)
-    else:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        con = sqlite3.connect(path, isolation_level=None)
-        con.execute("PRAGMA journal_mode=WAL")
-        con.execute("PRAGMA synchronous=NORMAL")
-    con.execute("PRAGMA foreign_keys=ON")
     try:
+        if readonly:
+            con = sqlite3.connect(f"file:{quote(str(path))}?mode=ro", uri=True)
+        else:
+            con = sqlite3.connect(path, isolation_level=None)
+    except sqlite3.Error as exc:
+        raise StoreError(f"store {str(path)!r} cannot be opened ({exc}); check that the file "
+                         "and its folder exist and are readable"
+                         + ("" if readonly else " and writable")) from None
+    try:
+        if not readonly:                 # WAL mode is set once the file is known to be a store
+            con.execute("PRAGMA synchronous=NORMAL")
+        con.execute("PRAGMA foreign_keys=ON")
         con.execute("SELECT count(*) FROM sqlite_master").fetchone()
     except sqlite3.DatabaseError as exc:
         con.close()
-        raise StoreError(f"{str(path)!r} is not a handlab store ({exc})") from None
+        if "not a database" in str(exc):
+            raise StoreError(f"{str(path)!r} is not a handlab store ({exc}): it is not an SQLite "
+                             "database, or its header is damaged (then restore it from a "
+                             "backup)") from None
+        if _damaged(str(exc)):
+            raise StoreError(f"store {str(path)!r} is damaged ({short_error(exc)}): it cannot be "
+                             "opened (it may be truncated or overwritten); restore it from a "
+                             "backup") from None
+        raise StoreError(f"store {str(path)!r} cannot be opened"
+                         + ("" if readonly else " for writing")
+                         + f" ({exc}); make the store file and its folder "
+                         + ("readable" if readonly else "writable (and check the disk has "
+                                                       "space)")) from None
     return con
+
+
+def _schema_version(con: sqlite3.Connection, path: Path) -> int | None:
+    """The store's schema version; None for an empty database (a new store). Raises a
+    StoreError for a database that is not a handlab store or is of a newer schema."""
+    tables = sorted(r[0] for r in con.execute(
+        "SELECT name FROM sqlite_master WHERE type='table' AND name NOT LIKE 'sqlite_%'"))
+    if not tables:
+        return None
+    if "meta" not in tables:
+        shown = ", ".join(repr(t) for t in tables[:6]) + (", ..." if len(tables) > 6 else "")
+        raise StoreError(f"{str(path)!r} is not a handlab store: it is an SQLite database "
+                         f"without handlab's 'meta' table (its tables: {shown}); name a handlab "
+                         "store, or a new file to start one. If it was a handlab store, it is "
+                         "damaged: restore it from a backup")
+    _check_columns(con, path, None, {"meta": _COLUMNS_V1["meta"]})
+    row = con.execute("SELECT value FROM meta WHERE key='schema_version'").fetchone()
+    try:
+        version = int(row[0]) if row is not None else None
+    except (TypeError, ValueError):
+        version = None
+    if version is None or version < 1:
+        raise StoreError(f"store {str(path)!r} has no valid schema_version in its meta table "
+                         f"(found {None if row is None else row[0]!r}): it is damaged or not a "
+                         "handlab store; restore it from a backup")
+    if version > SCHEMA_VERSION:
+        raise StoreError(f"store {str(path)!r} has schema version {version}, written by a newer "
+                         f"handlab; this handlab reads schema versions 1 to {SCHEMA_VERSION}. "
+                         "Upgrade handlab to use it; nothing was changed")
+    return version
+
+
+def _check_columns(con: sqlite3.Connection, path: Path, version: int | None,
+                   tables: dict[str, tuple[str, ...]] | None = None) -> None:
+    """Every table and column of schema ``version`` (or of ``tables``, which every version
+    has when ``version`` is None) is present, else a StoreError."""
+    needs = ("every handlab store needs" if version is None else
+             f"its schema (version {version}) needs")
+    for table, cols in (tables or _columns(version or SCHEMA_VERSION)).items():
+        have = {r[1] for r in con.execute(f"PRAGMA table_info({table})")}
+        if not have:
+            raise StoreError(f"store {str(path)!r} has no table {table!r}, which {needs}: the "
+                             "store is damaged or was changed by another program; restore it "
+                             "from a backup")
+        missing = [c for c in cols if c not in have]
+        if missing:
+            raise StoreError(f"store {str(path)!r}: table {table!r} has no column "
+                             f"{', '.join(repr(c) for c in missing)}, which {needs}: the store "
+                             "is damaged or was changed by another program; restore it from a "
+                             "backup")
+
+
+def _inspect(con: sqlite3.Connection, path: Path) -> int | None:
+    """:func:`_schema_version` and :func:`_check_columns`, with SQLite's read errors as
+    StoreErrors."""
+    try:
+        version = _schema_version(con, path)
+        if version is not None:
+            _check_columns(con, path, version)
+        return version
+    except sqlite3.DatabaseError as exc:
+        raise StoreError(_read_failure(path, "its schema", exc)) from None
+
+
+def _writes(describe: Any, then: str = "run the session again with --resume") -> Any:
+    """Turn an SQLite error of a :class:`Store` write into a one-line StoreError naming the
+    store, what was being written (``describe(store, *args, **kwargs)``) and what to do."""
+    def wrap(fn: Any) -> Any:
+        @functools.wraps(fn)
+        def method(self: "Store", *args: Any, **kwargs: Any) -> Any:
+            try:
+                return fn(self, *args, **kwargs)
+            except sqlite3.Error as exc:
+                try:
+                    what = describe(self, *args, **kwargs)
+                except sqlite3.Error:
+                    what = fn.__name__.replace("_", " ")
+                raise StoreError(_write_failure(self.path, what, exc, then)) from None
+        return method
+    return wrap
+
+
+def _entry_text(entry: dict[str, Any]) -> str:
+    return (f"subject {entry.get('subject')!r}, block {entry.get('block')!r}, trial "
+            f"{entry.get('trial')} (plan entry {entry.get('index')})")
 
 
 def _is_regular(t: np.ndarray, rate_hz: float | None) -> bool:
@@ -161,28 +352,116 @@ def _is_regular(t: np.ndarray, rate_hz: float | None) -> bool:
     return bool(np.max(np.abs(t - expected)) < 1e-9)
 
 
+def _reads(what: str) -> Any:
+    """Turn an SQLite error of a :class:`Store` read into a one-line StoreError."""
+    def wrap(fn: Any) -> Any:
+        @functools.wraps(fn)
+        def method(self: Any, *args: Any, **kwargs: Any) -> Any:
+            try:
+                return fn(self, *args, **kwargs)
+            except sqlite3.DatabaseError as exc:
+                raise StoreError(_read_failure(self.path, what, exc)) from None
+        return method
+    return wrap
+
+
 class Store:
     """Write side of the store, used by the session runner.
+
+    Opening it takes the store's write lock (:class:`~handlab.sessions.store_lock.WriterLock`)
+    until :meth:`close`: a second writer, in this process or another, is refused at once. A new
+    file gets the current schema; a schema-1 store is migrated to schema 2 (checksums added to
+    every row) in one transaction, after SQLite's integrity check passes.
 
     Parameters
     ----------
     path : str or Path
         The SQLite file; created with its parent folders when missing.
+
+    Raises
+    ------
+    StoreError
+        Another process writes the store (the message names it); the path is a folder, not a
+        handlab store, a store of a newer schema, a store missing a table or column, or a
+        damaged schema-1 store; the folder or the disk refuses the write.
     """
 
     def __init__(self, path: str | Path) -> None:
         self.path = Path(path)
-        self._con = _connect(self.path, readonly=False)
-        self._con.executescript(_SCHEMA)
-        row = self._con.execute("SELECT value FROM meta WHERE key='schema_version'").fetchone()
-        if row is None:
-            self._con.execute("INSERT INTO meta VALUES ('schema_version', ?)", (str(SCHEMA_VERSION),))
-        elif int(row[0]) != SCHEMA_VERSION:
-            raise StoreError(f"store {str(self.path)!r} has schema {row[0]}; this handlab "
-                             f"writes schema {SCHEMA_VERSION}")
+        if self.path.is_dir():
+            raise StoreError(f"{str(self.path)!r} is a folder; expected a handlab store file "
+                             "(the .sqlite file written by handlab run)")
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise StoreError(f"store {str(self.path)!r}: its folder cannot be created "
+                             f"({exc.strerror or exc}); choose a folder you can write to") from None
+        self._lock = WriterLock(self.path)
+        self._lock.acquire()
+        try:
+            self._con = _connect(self.path, readonly=False)
+            try:
+                self.schema_version = self._open_schema()
+            except BaseException:
+                self._con.close()
+                raise
+        except BaseException:
+            self._lock.release()
+            raise
+
+    def _open_schema(self) -> int:
+        con = self._con
+        version = _inspect(con, self.path)
+        try:
+            con.execute("PRAGMA journal_mode=WAL")
+            if version is None:
+                con.executescript("BEGIN;" + _SCHEMA + _INDEXES +
+                                  "INSERT INTO meta VALUES ('schema_version', "
+                                  f"'{SCHEMA_VERSION}'); COMMIT;")
+                return SCHEMA_VERSION
+            if version == 1:
+                self._migrate_v1()
+        except sqlite3.Error as exc:
+            if con.in_transaction:
+                con.execute("ROLLBACK")
+            what = ("the new store's schema" if version is None else
+                    "the upgrade from schema 1 to 2 (it is left at schema 1, unchanged)")
+            raise StoreError(_write_failure(self.path, what, exc, "open it again")) from None
+        return SCHEMA_VERSION
+
+    def _migrate_v1(self) -> None:
+        """Schema 1 -> 2: add the checksum columns and fill them, in one transaction."""
+        con = self._con
+        problems = sqlite_check(con)
+        if problems:
+            raise StoreError(f"store {str(self.path)!r} (schema 1) fails SQLite's integrity "
+                             f"check ({problems[0]}); it was left as it is, not upgraded to "
+                             f"schema {SCHEMA_VERSION}. Run handlab verify {self.path} and "
+                             "restore the store from a backup")
+        n = 0
+        con.execute("BEGIN IMMEDIATE")
+        for table, cols in CHECKSUM_COLUMNS.items():
+            con.execute(f"ALTER TABLE {table} ADD COLUMN checksum TEXT")
+            select = f"SELECT {', '.join(cols)} FROM {table} WHERE rowid=?"
+            for (rowid,) in con.execute(f"SELECT rowid FROM {table}").fetchall():
+                values = con.execute(select, (rowid,)).fetchone()
+                con.execute(f"UPDATE {table} SET checksum=? WHERE rowid=?",
+                            (row_checksum(table, values), rowid))
+                n += 1
+        con.execute("UPDATE meta SET value=? WHERE key='schema_version'", (str(SCHEMA_VERSION),))
+        con.execute("COMMIT")
+        logger.info("store %s upgraded from schema 1 to %d: checksums of %d rows added",
+                    self.path, SCHEMA_VERSION, n)
+
+    def verify(self, *, pragma: str = "integrity_check") -> VerifyReport:
+        """Check the store (see :meth:`StoreReader.verify`)."""
+        return verify_connection(self._con, self.path, self.schema_version, pragma=pragma)
 
     def close(self) -> None:
-        self._con.close()
+        try:
+            self._con.close()
+        finally:
+            self._lock.release()
 
     def __enter__(self) -> "Store":
         return self
@@ -192,10 +471,12 @@ class Store:
 
     # -- sessions ---------------------------------------------------------------------------
 
+    @_reads("the sessions table")
     def find_session(self, name: str) -> tuple[int, str] | None:
         row = self._con.execute("SELECT id, status FROM sessions WHERE name=?", (name,)).fetchone()
         return None if row is None else (row[0], row[1])
 
+    @_writes(lambda self, **kw: f"session {kw.get('name')!r}", then="run the session again")
     def create_session(self, *, name: str, study: str, session_text: str, session_sha256: str,
                        protocol_id: str, protocol_text: str, protocol_sha256: str, seed: int,
                        software: dict[str, str], devices: dict[str, Any],
@@ -204,34 +485,83 @@ class Store:
         """Insert the session with its expanded plan, before any trial runs."""
         with self._con:
             self._con.execute("BEGIN")
-            cur = self._con.execute(
-                "INSERT INTO sessions (name, study, session_text, session_sha256, protocol_id, "
-                "protocol_text, protocol_sha256, seed, software, devices, plan, created_utc, status)"
-                " VALUES (?,?,?,?,?,?,?,?,?,?,?,?, 'running')",
-                (name, study, session_text, session_sha256, protocol_id, protocol_text,
-                 protocol_sha256, seed, json.dumps(software, sort_keys=True),
-                 json.dumps(devices, sort_keys=True), json.dumps(plan), created_utc))
-            sid = int(cur.lastrowid)
-            self._con.executemany(
-                "INSERT INTO subjects VALUES (?,?,?)",
-                [(sid, s, None if p is None else json.dumps(p, sort_keys=True))
-                 for s, p in subjects.items()])
+            sid = self._next_id("sessions")
+            self._insert("sessions", [{
+                "id": sid, "name": name, "study": study, "session_text": session_text,
+                "session_sha256": session_sha256, "protocol_id": protocol_id,
+                "protocol_text": protocol_text, "protocol_sha256": protocol_sha256, "seed": seed,
+                "software": json.dumps(software, sort_keys=True),
+                "devices": json.dumps(devices, sort_keys=True), "plan": json.dumps(plan),
+                "created_utc": created_utc, "status": "running"}])
+            self._insert("subjects", [
+                {"session_id": sid, "subject": s,
+                 "profile": None if p is None else json.dumps(p, sort_keys=True)}
+                for s, p in subjects.items()])
         return sid
 
+    def _next_id(self, table: str) -> int:
+        """The id SQLite would give the next row of ``table`` (inside a write transaction)."""
+        row = self._con.execute(f"SELECT coalesce(max(id), 0) + 1 FROM {table}").fetchone()
+        return int(row[0])
+
+    def _insert(self, table: str, rows: list[dict[str, Any]]) -> None:
+        """Insert ``rows`` (dicts of one set of columns), each with its checksum."""
+        if not rows:
+            return
+        cover = CHECKSUM_COLUMNS.get(table)
+        if cover is not None:
+            rows = [{**r, "checksum": row_checksum(table, [r[c] for c in cover])} for r in rows]
+        cols = list(rows[0])
+        self._con.executemany(
+            f"INSERT INTO {table} ({', '.join(cols)}) VALUES ({', '.join('?' * len(cols))})",
+            [tuple(r[c] for c in cols) for r in rows])
+
+    def _update_attempt(self, attempt_id: int, **changes: Any) -> None:
+        """Change columns of an attempt and write its new checksum."""
+        cover = CHECKSUM_COLUMNS["attempts"]
+        got = self._con.execute(f"SELECT {', '.join(cover)} FROM attempts WHERE id=?",
+                                (attempt_id,)).fetchone()
+        if got is None:
+            raise StoreError(f"store {str(self.path)!r} has no attempt {attempt_id}; the runner "
+                             "inserts an attempt (begin_attempt) before it finishes it")
+        row = {**dict(zip(cover, got)), **changes}
+        sets = ", ".join(f"{c}=?" for c in changes)
+        self._con.execute(f"UPDATE attempts SET {sets}, checksum=? WHERE id=?",
+                          (*changes.values(), row_checksum("attempts", [row[c] for c in cover]),
+                           attempt_id))
+
+    def _session_text(self, session_id: int) -> str:
+        row = self._con.execute("SELECT name FROM sessions WHERE id=?", (session_id,)).fetchone()
+        return f"session {row[0]!r}" if row else f"session id {session_id}"
+
+    def _attempt_text(self, attempt_id: int) -> str:
+        row = self._con.execute(
+            "SELECT s.name, a.subject, a.block, a.trial, a.attempt, a.plan_index FROM attempts a "
+            "JOIN sessions s ON s.id = a.session_id WHERE a.id=?", (attempt_id,)).fetchone()
+        if row is None:
+            return f"attempt {attempt_id}"
+        return (f"the trial of session {row[0]!r}, subject {row[1]!r}, block {row[2]!r}, trial "
+                f"{row[3]}, attempt {row[4]} (plan entry {row[5]})")
+
+    @_writes(lambda self, session_id, status: f"the status {status!r} of "
+                                              f"{self._session_text(session_id)}")
     def set_session_status(self, session_id: int, status: str) -> None:
         self._con.execute("UPDATE sessions SET status=? WHERE id=?", (status, session_id))
 
+    @_reads("the session's record")
     def session_row(self, session_id: int) -> dict[str, Any]:
         cur = self._con.execute("SELECT * FROM sessions WHERE id=?", (session_id,))
         names = [d[0] for d in cur.description]
         return dict(zip(names, cur.fetchone()))
 
+    @_reads("the session's attempts")
     def completed_plan_indices(self, session_id: int) -> set[int]:
         rows = self._con.execute(
             "SELECT plan_index FROM attempts WHERE session_id=? AND status='completed'",
             (session_id,))
         return {r[0] for r in rows}
 
+    @_reads("the session's attempts")
     def last_completed_end_s(self, session_id: int) -> float:
         """Session time at which the last completed attempt ended (0 when none has)."""
         row = self._con.execute(
@@ -239,6 +569,8 @@ class Store:
             "status='completed'", (session_id,)).fetchone()
         return 0.0 if row[0] is None else float(row[0])
 
+    @_writes(lambda self, session_id, reason: "the interrupted attempts of "
+                                              f"{self._session_text(session_id)}")
     def mark_running_aborted(self, session_id: int, reason: str) -> list[int]:
         """Mark attempts left ``running`` (by a crash) as aborted; return their plan indices."""
         rows = self._con.execute(
@@ -247,42 +579,47 @@ class Store:
         with self._con:
             self._con.execute("BEGIN")
             for aid, _ in rows:
-                self._con.execute(
-                    "UPDATE attempts SET status='aborted', outcome=? WHERE id=?",
-                    (json.dumps({"reason": reason}), aid))
+                self._update_attempt(aid, status="aborted", outcome=json.dumps({"reason": reason}))
         return [r[1] for r in rows]
 
     # -- attempts ---------------------------------------------------------------------------
 
+    @_writes(lambda self, session_id, entry, started_s: f"the start of the trial of "
+                                                         f"{self._session_text(session_id)}, "
+                                                         f"{_entry_text(entry)}")
     def begin_attempt(self, session_id: int, entry: dict[str, Any], started_s: float) -> int:
         """Record that a trial has started (committed at once, so a crash leaves a trace)."""
-        n = self._con.execute(
-            "SELECT count(*) FROM attempts WHERE session_id=? AND plan_index=?",
-            (session_id, entry["index"])).fetchone()[0]
-        cur = self._con.execute(
-            "INSERT INTO attempts (session_id, plan_index, attempt, subject, block, trial, kind, "
-            "conditions, status, started_s) VALUES (?,?,?,?,?,?,?,?, 'running', ?)",
-            (session_id, entry["index"], n + 1, entry["subject"], entry["block"], entry["trial"],
-             entry["kind"], json.dumps(entry["conditions"], sort_keys=True), started_s))
-        return int(cur.lastrowid)
+        with self._con:
+            self._con.execute("BEGIN")
+            n = self._con.execute(
+                "SELECT count(*) FROM attempts WHERE session_id=? AND plan_index=?",
+                (session_id, entry["index"])).fetchone()[0]
+            aid = self._next_id("attempts")
+            self._insert("attempts", [{
+                "id": aid, "session_id": session_id, "plan_index": entry["index"],
+                "attempt": n + 1, "subject": entry["subject"], "block": entry["block"],
+                "trial": entry["trial"], "kind": entry["kind"],
+                "conditions": json.dumps(entry["conditions"], sort_keys=True),
+                "status": "running", "started_s": started_s, "duration_s": None,
+                "outcome": None, "summary": None}])
+        return aid
 
+    @_writes(lambda self, session_id, attempt_id, record: self._attempt_text(attempt_id),
+             then="run the session again with --resume (the trial runs again)")
     def finish_attempt(self, session_id: int, attempt_id: int, record: TrialRecord) -> None:
         """Write everything the trial produced and its status in one transaction."""
         con = self._con
         with con:
             con.execute("BEGIN")
-            con.execute(
-                "UPDATE attempts SET status=?, duration_s=?, outcome=?, summary=? WHERE id=?",
-                (record.status, record.duration_s, json.dumps(record.outcome, sort_keys=True),
-                 json.dumps(record.summary, sort_keys=True), attempt_id))
-            con.executemany("INSERT INTO results VALUES (?,?,?)",
-                            [(attempt_id, i, json.dumps(r, sort_keys=True))
-                             for i, r in enumerate(record.results)])
-            con.executemany(
-                "INSERT INTO events (session_id, attempt_id, t_s, kind, text, data) "
-                "VALUES (?,?,?,?,?,?)",
-                [(session_id, attempt_id, t, k, txt, None if d is None else json.dumps(d, sort_keys=True))
-                 for t, k, txt, d in record.events])
+            self._update_attempt(attempt_id, status=record.status, duration_s=record.duration_s,
+                                 outcome=json.dumps(record.outcome, sort_keys=True),
+                                 summary=json.dumps(record.summary, sort_keys=True))
+            self._insert("results", [{"attempt_id": attempt_id, "row": i,
+                                      "data": json.dumps(r, sort_keys=True)}
+                                     for i, r in enumerate(record.results)])
+            self._insert_events(session_id, attempt_id, [
+                (t, k, txt, None if d is None else json.dumps(d, sort_keys=True))
+                for t, k, txt, d in record.events])
             for name, data, t, units, channels, rate in record.streams:
                 self._write_stream(attempt_id, name, data, t, units, channels, rate)
             for name, kind, params, obj in record.models:
@@ -290,7 +627,7 @@ class Store:
                     "INSERT INTO models (session_id, attempt_id, subject, name, kind, params, blob) "
                     "SELECT session_id, id, subject, ?, ?, ?, ? FROM attempts WHERE id=?",
                     (name, kind, json.dumps(params, sort_keys=True),
-                     pickle.dumps(obj, protocol=5), attempt_id))
+                     encode_model(obj, data_kind=kind, name=f"model {name!r}"), attempt_id))
 
     def _write_stream(self, attempt_id: int, name: str, data: np.ndarray, t: np.ndarray,
                       units: str, channels: list[str], rate_hz: float | None) -> None:
@@ -308,26 +645,40 @@ class Store:
             part = data[start:start + CHUNK_SAMPLES]
             ts = t[start:start + CHUNK_SAMPLES]
             t0 = float(ts[0]) if len(ts) else 0.0
-            rows.append((attempt_id, name, k, len(part), data.shape[1], dtype, units,
-                         json.dumps(channels), t0, rate_hz if regular else None,
-                         None if regular else ts.tobytes(), part.tobytes()))
-        self._con.executemany("INSERT INTO streams VALUES (?,?,?,?,?,?,?,?,?,?,?,?)", rows)
+            rows.append({"attempt_id": attempt_id, "name": name, "chunk": k,
+                         "n_samples": len(part), "n_channels": data.shape[1], "dtype": dtype,
+                         "units": units, "channels": json.dumps(channels), "t0_s": t0,
+                         "rate_hz": rate_hz if regular else None,
+                         "timestamps": None if regular else ts.tobytes(),
+                         "data": part.tobytes()})
+        self._insert("streams", rows)
 
+    def _insert_events(self, session_id: int, attempt_id: int | None,
+                       events: list[tuple[float, str, str, str | None]]) -> None:
+        """Events ``(t_s, kind, text, data JSON)`` with their ids and checksums."""
+        first = self._next_id("events")
+        self._insert("events", [{"id": first + i, "session_id": session_id,
+                                 "attempt_id": attempt_id, "t_s": t, "kind": k, "text": txt,
+                                 "data": d} for i, (t, k, txt, d) in enumerate(events)])
+
+    @_writes(lambda self, session_id, t_s, kind, text, data=None:
+             f"the event {text!r} of {self._session_text(session_id)}")
     def add_event(self, session_id: int, t_s: float, kind: str, text: str,
                   data: dict[str, Any] | None = None) -> None:
         """An event outside any trial (committed at once)."""
-        self._con.execute(
-            "INSERT INTO events (session_id, attempt_id, t_s, kind, text, data) VALUES (?,?,?,?,?,?)",
-            (session_id, None, t_s, kind, text, None if data is None else json.dumps(data)))
+        with self._con:
+            self._con.execute("BEGIN")
+            self._insert_events(session_id, None, [
+                (t_s, kind, text, None if data is None else json.dumps(data))])
 
     def load_models(self, session_id: int, subject: str, prefix: str) -> list[Any]:
         """Every model of ``subject`` in this session whose name starts with ``prefix``,
         from completed attempts, oldest first."""
         rows = self._con.execute(
-            "SELECT m.blob FROM models m JOIN attempts a ON a.id = m.attempt_id "
+            "SELECT m.name, m.blob FROM models m JOIN attempts a ON a.id = m.attempt_id "
             "WHERE m.session_id=? AND m.subject=? AND substr(m.name, 1, ?)=? "
             "AND a.status='completed' ORDER BY m.id", (session_id, subject, len(prefix), prefix))
-        return [pickle.loads(r[0]) for r in rows]
+        return [self._decode_model(session_id, subject, n, blob) for n, blob in rows]
 
     def load_model(self, session_id: int, subject: str, name: str) -> Any:
         """The most recent model ``name`` trained for ``subject`` in this session."""
@@ -338,20 +689,54 @@ class Store:
         if row is None:
             raise StoreError(f"no model {name!r} for subject {subject!r} in this session; "
                              "the calibration trial must run first")
-        return pickle.loads(row[0])
+        return self._decode_model(session_id, subject, name, row[0])
+
+    def _decode_model(self, session_id: int, subject: str, name: str, blob: bytes) -> Any:
+        """A stored model (:func:`handlab.models.persist.decode_model`: data only, no code
+        from the store runs); what cannot be loaded is a StoreError naming the store, session,
+        subject and model and saying what to do."""
+        row = self._con.execute("SELECT name FROM sessions WHERE id=?", (session_id,)).fetchone()
+        what = (f"model {name!r} of subject {subject!r} in session "
+                f"{row[0] if row else session_id!r}")
+        try:
+            return decode_model(blob, name=what)
+        except ModelError as exc:
+            todo = ("; to go on, run the session again in a new store (handlab run SESSION.toml "
+                    "--store NEW.sqlite): its calibration trial fits the model anew"
+                    if is_pickle_blob(blob) else "")
+            raise StoreError(f"store {str(self.path)!r}: {exc}{todo}") from exc
 
 
 class StoreReader:
-    """Read side of the store, used by analysis and export (opens read-only)."""
+    """Read side of the store, used by analysis and export (opens read-only, takes no lock).
+
+    A reader works while a session runs and sees the trials committed so far. Every row it
+    returns from a schema-2 store is first checked against its checksum: a damaged row, or a
+    page SQLite cannot read, is a :class:`StoreError` naming the session, subject and trial.
+    :meth:`verify` checks the whole store. A schema-1 store is read as it is, without checks.
+
+    Raises
+    ------
+    StoreError
+        The file does not exist, is a folder, is not a handlab store (not SQLite, empty, or
+        without the ``meta`` table), has a newer schema, or lacks a table or a column.
+    """
 
     def __init__(self, path: str | Path) -> None:
         self.path = Path(path)
         self._con = _connect(self.path, readonly=True)
         try:
-            self._con.execute("SELECT value FROM meta WHERE key='schema_version'").fetchone()
-        except sqlite3.DatabaseError:
+            version = _inspect(self._con, self.path)
+            if version is None:
+                raise StoreError(f"{str(self.path)!r} is not a handlab store: it is an empty "
+                                 "SQLite database; run a session into it first (handlab run "
+                                 "SESSION.toml --store PATH)")
+        except BaseException:
             self._con.close()
-            raise StoreError(f"{str(self.path)!r} is not a handlab store") from None
+            raise
+        self.schema_version: int = version
+        #: Whether the rows carry checksums (schema 2 and later).
+        self.checksums: bool = version >= 2
 
     def close(self) -> None:
         self._con.close()
@@ -362,25 +747,108 @@ class StoreReader:
     def __exit__(self, *exc: object) -> None:
         self.close()
 
-    def _dicts(self, sql: str, args: tuple = ()) -> list[dict[str, Any]]:
-        cur = self._con.execute(sql, args)
-        names = [d[0] for d in cur.description]
-        return [dict(zip(names, r)) for r in cur.fetchall()]
+    def verify(self, *, pragma: str = "integrity_check", hold: bool = False) -> VerifyReport:
+        """Check the whole store: SQLite's ``PRAGMA integrity_check`` (or ``quick_check``),
+        every row readable, every checksum (schema 2).
+
+        With ``hold`` every later read of this reader sees exactly the state that was checked
+        (one read transaction, kept until :meth:`close`): an export taken while a session runs
+        is then one consistent set of committed trials.
+
+        Returns
+        -------
+        VerifyReport
+            Per session, the damaged items with their subject, block, trial and attempt;
+            ``report.ok`` when intact; ``report.raise_if_damaged(...)`` for a one-line error.
+        """
+        return verify_connection(self._con, self.path, self.schema_version, pragma=pragma,
+                                 hold=hold)
+
+    def copy_into(self, target: sqlite3.Connection) -> None:
+        """Copy the whole store, as one snapshot of its committed state, into ``target`` (an
+        open connection to an empty database) with SQLite's online backup; a session writing
+        the store meanwhile is not blocked. See :func:`handlab.sessions.backup.backup_store`."""
+        self._con.backup(target)
+
+    # -- reading and checking ----------------------------------------------------------------
+
+    def _dicts(self, sql: str, args: tuple = (), what: Any = "the store"
+               ) -> list[dict[str, Any]]:
+        """Rows as dicts; a read SQLite refuses is a StoreError naming ``what`` (a string, or
+        a callable giving one)."""
+        try:
+            cur = self._con.execute(sql, args)
+            names = [d[0] for d in cur.description]
+            return [dict(zip(names, r)) for r in cur.fetchall()]
+        except sqlite3.DatabaseError as exc:
+            text = what() if callable(what) else what
+            raise StoreError(_read_failure(self.path, text, exc)) from None
+
+    def _damage(self, where: str, item: str, problem: str) -> StoreError:
+        return StoreError(f"store {str(self.path)!r} is damaged: {where}: {item} {problem}; "
+                          f"run handlab verify {self.path} for the full list, and restore the "
+                          "store from a backup")
+
+    def _checked(self, table: str, row: dict[str, Any], where: Any, item: str
+                 ) -> dict[str, Any]:
+        """``row`` without its checksum, once it matches (``where()`` names the trial)."""
+        if not self.checksums:
+            return row
+        try:
+            ok = checksum_matches(table, row)
+        except TypeError:
+            ok = False
+        if not ok:
+            raise self._damage(where(), item, "does not match its checksum")
+        del row["checksum"]
+        return row
+
+    def _json(self, text: Any, where: Any, item: str) -> Any:
+        try:
+            return json.loads(text)
+        except (TypeError, ValueError) as exc:
+            raise self._damage(where(), item, f"is not valid JSON ({exc})") from None
+
+    def _attempt_where(self, attempt_id: int) -> str:
+        try:
+            row = self._con.execute(
+                "SELECT s.name, a.subject, a.block, a.trial, a.attempt, a.plan_index FROM "
+                "attempts a JOIN sessions s ON s.id = a.session_id WHERE a.id=?",
+                (attempt_id,)).fetchone()
+        except sqlite3.DatabaseError:
+            row = None
+        if row is None:
+            return f"attempt {attempt_id}"
+        return (f"session {row[0]!r}, subject {row[1]!r}, block {row[2]!r}, trial {row[3]}, "
+                f"attempt {row[4]} (plan entry {row[5]})")
+
+    # -- the tables --------------------------------------------------------------------------
 
     def sessions(self) -> list[dict[str, Any]]:
         """Sessions with their protocol text, seed, plan and status (JSON fields decoded)."""
-        rows = self._dicts("SELECT * FROM sessions ORDER BY id")
+        rows = self._dicts("SELECT * FROM sessions ORDER BY id", what="the sessions")
         for r in rows:
+            def where(r: dict[str, Any] = r) -> str:
+                return f"session {r['name']!r}"
+            self._checked("sessions", r, where, "the session's record")
             for k in ("software", "devices", "plan"):
-                r[k] = json.loads(r[k])
+                r[k] = self._json(r[k], where, f"the session's {k}")
         return rows
 
     def subjects(self) -> list[dict[str, Any]]:
-        rows = self._dicts("SELECT s.name AS session, j.subject, j.profile FROM subjects j "
-                           "JOIN sessions s ON s.id = j.session_id ORDER BY s.id, j.subject")
+        check = ", j.checksum" if self.checksums else ""
+        rows = self._dicts("SELECT j.session_id, j.subject, j.profile" + check + ", s.name AS "
+                           "session FROM subjects j JOIN sessions s ON s.id = j.session_id "
+                           "ORDER BY s.id, j.subject", what="the subjects")
+        out = []
         for r in rows:
-            r["profile"] = None if r["profile"] is None else json.loads(r["profile"])
-        return rows
+            def where(r: dict[str, Any] = r) -> str:
+                return f"session {r['session']!r}, subject {r['subject']!r}"
+            self._checked("subjects", r, where, "the subject's record")
+            profile = None if r["profile"] is None else self._json(r["profile"], where,
+                                                                    "the subject's profile")
+            out.append({"session": r["session"], "subject": r["subject"], "profile": profile})
+        return out
 
     def attempts(self, status: str | None = None) -> list[dict[str, Any]]:
         """Attempts in plan order, with session name; JSON fields decoded."""
@@ -390,46 +858,77 @@ class StoreReader:
         if status is not None:
             sql += " WHERE a.status = ?"
             args = (status,)
-        rows = self._dicts(sql + " ORDER BY a.session_id, a.plan_index, a.attempt", args)
+        rows = self._dicts(sql + " ORDER BY a.session_id, a.plan_index, a.attempt", args,
+                           what="the attempts")
         for r in rows:
+            def where(r: dict[str, Any] = r) -> str:
+                return (f"session {r['session']!r}, subject {r['subject']!r}, block "
+                        f"{r['block']!r}, trial {r['trial']}, attempt {r['attempt']} (plan "
+                        f"entry {r['plan_index']})")
+            self._checked("attempts", r, where, "the attempt's record")
             for k in ("conditions", "outcome", "summary"):
-                r[k] = {} if r[k] is None else json.loads(r[k])
+                r[k] = {} if r[k] is None else self._json(r[k], where, f"the attempt's {k}")
         return rows
 
     def results(self, attempt_id: int) -> list[dict[str, Any]]:
-        rows = self._con.execute("SELECT data FROM results WHERE attempt_id=? ORDER BY row",
-                                 (attempt_id,))
-        return [json.loads(r[0]) for r in rows]
+        check = ", checksum" if self.checksums else ""
+        rows = self._dicts(f"SELECT attempt_id, row, data{check} FROM results WHERE "
+                           "attempt_id=? ORDER BY row", (attempt_id,),
+                           what=f"the results of attempt {attempt_id}")
+        out = []
+        for r in rows:
+            def where() -> str:
+                return self._attempt_where(attempt_id)
+            self._checked("results", r, where, f"result row {r['row']}")
+            out.append(self._json(r["data"], where, f"result row {r['row']}"))
+        return out
 
     def events(self, attempt_id: int | None = None) -> list[dict[str, Any]]:
         if attempt_id is None:
-            rows = self._dicts("SELECT * FROM events ORDER BY id")
+            rows = self._dicts("SELECT * FROM events ORDER BY id", what="the events")
         else:
-            rows = self._dicts("SELECT * FROM events WHERE attempt_id=? ORDER BY id", (attempt_id,))
+            rows = self._dicts("SELECT * FROM events WHERE attempt_id=? ORDER BY id",
+                               (attempt_id,), what=f"the events of attempt {attempt_id}")
         for r in rows:
-            r["data"] = None if r["data"] is None else json.loads(r["data"])
+            def where(r: dict[str, Any] = r) -> str:
+                return (self._attempt_where(r["attempt_id"]) if r["attempt_id"] is not None
+                        else f"session id {r['session_id']}")
+            self._checked("events", r, where, f"event {r['id']}")
+            r["data"] = None if r["data"] is None else self._json(r["data"], where,
+                                                                  f"event {r['id']}")
         return rows
 
     def stream_names(self, attempt_id: int) -> list[str]:
-        rows = self._con.execute(
-            "SELECT DISTINCT name FROM streams WHERE attempt_id=? ORDER BY name", (attempt_id,))
-        return [r[0] for r in rows]
+        rows = self._dicts("SELECT DISTINCT name FROM streams WHERE attempt_id=? ORDER BY name",
+                           (attempt_id,), what=f"the streams of attempt {attempt_id}")
+        return [r["name"] for r in rows]
 
     def stream(self, attempt_id: int, name: str) -> StreamData:
-        """Reassemble a stream from its chunks."""
-        rows = self._con.execute(
-            "SELECT n_samples, n_channels, dtype, units, channels, t0_s, rate_hz, timestamps, data "
-            "FROM streams WHERE attempt_id=? AND name=? ORDER BY chunk", (attempt_id, name)).fetchall()
+        """Reassemble a stream from its chunks (each checked against its checksum)."""
+        rows = self._dicts("SELECT * FROM streams WHERE attempt_id=? AND name=? ORDER BY chunk",
+                           (attempt_id, name),
+                           what=lambda: f"stream {name!r} of {self._attempt_where(attempt_id)}")
         if not rows:
             raise StoreError(f"attempt {attempt_id} has no stream {name!r}; it has "
                              f"{self.stream_names(attempt_id)}")
         datas, times = [], []
-        for n, c, dtype, _units, _ch, t0, rate, ts, blob in rows:
-            datas.append(np.frombuffer(blob, dtype=dtype).reshape(n, c))
-            times.append(t0 + np.arange(n) / rate if ts is None else np.frombuffer(ts, np.float64))
-        _, _, _, units, channels, _, rate, _, _ = rows[0]
-        return StreamData(name, np.concatenate(datas), np.concatenate(times), units,
-                          json.loads(channels), rate)
+        for r in rows:
+            item = f"stream {name!r} chunk {r['chunk']}"
+            self._checked("streams", r, lambda: self._attempt_where(attempt_id), item)
+            try:
+                datas.append(np.frombuffer(r["data"], dtype=r["dtype"]).reshape(
+                    r["n_samples"], r["n_channels"]))
+                ts = r["timestamps"]
+                times.append(r["t0_s"] + np.arange(r["n_samples"]) / r["rate_hz"] if ts is None
+                             else np.frombuffer(ts, np.float64))
+            except (TypeError, ValueError) as exc:      # only a schema-1 store gets here
+                raise self._damage(self._attempt_where(attempt_id), item,
+                                   f"cannot be decoded ({exc})") from None
+        first = rows[0]
+        channels = self._json(first["channels"], lambda: self._attempt_where(attempt_id),
+                              f"the channels of stream {name!r}")
+        return StreamData(name, np.concatenate(datas), np.concatenate(times), first["units"],
+                          channels, first["rate_hz"])
 
     def iter_streams(self, attempt_id: int) -> Iterator[StreamData]:
         for name in self.stream_names(attempt_id):

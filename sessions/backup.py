@@ -1,0 +1,139 @@
+"""Copy a store safely, even while a session writes it (``handlab backup STORE DEST``).
+
+The copy is made with SQLite's online backup (``sqlite3.Connection.backup``) from a read-only
+connection, in one step: it is one consistent snapshot of the committed trials, and the writer
+is never blocked (WAL mode). It is written to a temporary file beside the destination
+(``.<name>.partial-<pid>-<token>``), switched to a single-file journal mode, checked with
+:meth:`~handlab.sessions.store.StoreReader.verify` and only then renamed into place, so the
+destination is either the previous file or a complete, verified copy.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import secrets
+import sqlite3
+from dataclasses import dataclass
+from pathlib import Path
+
+from .errors import StoreError
+from .store import StoreReader
+
+__all__ = ["BackupResult", "backup_store"]
+
+logger = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class BackupResult:
+    """What :func:`backup_store` wrote: the copy, its size, schema, sessions and attempts."""
+
+    path: Path
+    size_bytes: int
+    schema_version: int
+    sessions: int
+    attempts: int
+
+
+def _remove(tmp: Path) -> None:
+    for p in (tmp, tmp.with_name(tmp.name + "-journal"), tmp.with_name(tmp.name + "-wal"),
+              tmp.with_name(tmp.name + "-shm")):
+        try:
+            p.unlink()
+        except FileNotFoundError:
+            pass
+        except OSError as exc:
+            logger.warning("could not remove the partial backup %s: %s", p, exc)
+
+
+def _sync_folder(folder: Path) -> None:
+    try:
+        fd = os.open(folder, os.O_RDONLY)
+    except OSError:          # e.g. Windows: folders cannot be opened
+        return
+    try:
+        os.fsync(fd)
+    except OSError as exc:
+        logger.debug("fsync of %s: %s", folder, exc)
+    finally:
+        os.close(fd)
+
+
+def backup_store(store: str | Path, dest: str | Path, *, overwrite: bool = False
+                 ) -> BackupResult:
+    """Copy ``store`` to ``dest`` and verify the copy.
+
+    Parameters
+    ----------
+    store : str or Path
+        A handlab store (it may be open for writing by a running session).
+    dest : str or Path
+        The copy's file name, or an existing folder (the copy then takes the store's name).
+        Its folder is created when missing.
+    overwrite : bool, default False
+        Replace an existing ``dest`` (``handlab backup --overwrite``).
+
+    Returns
+    -------
+    BackupResult
+
+    Raises
+    ------
+    StoreError
+        ``dest`` exists and ``overwrite`` is False, or is the store itself; the store cannot be
+        opened; the copy cannot be written (full disk, read-only folder); the copy fails
+        verification (the store is damaged): then ``dest`` is left as it was.
+    """
+    src = Path(store)
+    target = Path(dest)
+    if target.is_dir():
+        target = target / src.name
+    if target.exists() or target.is_symlink():
+        if src.exists() and target.exists() and os.path.samefile(src, target):
+            raise StoreError(f"backup: {str(target)!r} is the store itself; name another file")
+        if not overwrite:
+            raise StoreError(f"backup: {str(target)!r} already exists; name another file, or "
+                             "pass --overwrite (overwrite=True) to replace it")
+        if target.is_dir():
+            raise StoreError(f"backup: {str(target)!r} is a folder; name the copy's file")
+    with StoreReader(src) as reader:
+        try:
+            target.parent.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise StoreError(f"backup of {str(src)!r}: the folder {str(target.parent)!r} cannot "
+                             f"be created ({exc.strerror or exc}); choose a folder you can "
+                             "write to") from None
+        tmp = target.with_name(f".{target.name}.partial-{os.getpid()}-{secrets.token_hex(4)}")
+        try:
+            try:
+                copy = sqlite3.connect(tmp)
+                try:
+                    reader.copy_into(copy)
+                    copy.execute("PRAGMA journal_mode=DELETE")   # one self-contained file
+                finally:
+                    copy.close()
+            except (sqlite3.Error, OSError) as exc:
+                raise StoreError(f"backup of {str(src)!r} to {str(target)!r} failed ({exc}); "
+                                 f"{str(target)!r} was left as it was. Free disk space or "
+                                 "choose a folder you can write to") from None
+            with StoreReader(tmp) as check:
+                report = check.verify()
+                sessions = check.sessions()
+                attempts = len(check.attempts())
+            if not report.ok:
+                damage = report.damage()
+                first = (f"{damage[0].where()}: {damage[0].problem}" if damage else
+                         f"SQLite's integrity check reports: {report.sqlite_problems[0]}")
+                raise StoreError(f"backup of {str(src)!r}: the copy fails verification "
+                                 f"({first}), so it was not kept and {str(target)!r} was left "
+                                 f"as it was. The store itself is damaged: run handlab verify "
+                                 f"{src}")
+            os.replace(tmp, target)
+        except BaseException:
+            _remove(tmp)
+            raise
+    _sync_folder(target.parent)
+    logger.info("store %s copied to %s and verified", src, target)
+    return BackupResult(target, target.stat().st_size, report.schema_version, len(sessions),
+                        attempts)
