@@ -1,7 +1,8 @@
-"""``handlab devices scan``: Myo armbands in Bluetooth range and the serial ports present.
+"""``handlab devices scan``: Myo armbands in Bluetooth range, the serial ports present and the
+Lab Streaming Layer streams in reach.
 
-Both halves report plainly when there is nothing to find: no Bluetooth adapter, or no serial
-port, is a line of the report, not an error.
+Each part reports plainly when there is nothing to find: no Bluetooth adapter, no serial
+port, or no liblsl, is a line of the report, not an error.
 """
 
 from __future__ import annotations
@@ -26,7 +27,10 @@ def scan_devices(timeout_s: float = 5.0, *, ble_backend: type | None = None) -> 
     -------
     dict
         ``armbands``: list of ``{address, name, rssi}``; ``bluetooth``: ``"ok"`` or the reason
-        there was no scan; ``serial_ports``: list of ``{port, description, hwid}``.
+        there was no scan; ``serial_ports``: list of ``{port, description, hwid}``;
+        ``lsl_streams``: list of ``{name, type, source_id, channels, rate_hz, format,
+        hostname}`` (:func:`handlab.devices.lsl.list_streams`, listening for at most 1 s);
+        ``lsl``: ``"ok"`` or why there was no LSL scan.
     """
     from handlab.devices.errors import DeviceError
     from handlab.devices.myo_ble import scan
@@ -38,4 +42,11 @@ def scan_devices(timeout_s: float = 5.0, *, ble_backend: type | None = None) -> 
     except DeviceError as exc:
         out["bluetooth"] = str(exc)
     out["serial_ports"] = _serial_ports()
+    out.update(lsl_streams=[], lsl="ok")
+    try:
+        from handlab.devices.lsl import list_streams
+
+        out["lsl_streams"] = list_streams(min(timeout_s, 1.0))
+    except DeviceError as exc:
+        out["lsl"] = str(exc)
     return out

@@ -3,7 +3,10 @@
 :class:`DriverFactory` turns each ``[devices]`` binding into the role device the protocol asks
 for. The roles of one Myo armband (EMG, IMU and its vibration motor) share a single
 connection: bindings naming the same armband (``address`` or ``name``) get role views of one
-:class:`handlab.devices.myo_ble.MyoArmband`.
+:class:`handlab.devices.myo_ble.MyoArmband`. Likewise the EMG and IMU roles of one BrainFlow
+board (same ``board``, ``serial_port`` and ``mac_address``) share one BrainFlow session
+(:class:`handlab.devices.brainflow_board.BrainflowBoard`); an ``lsl`` binding is an inlet of
+its own (:mod:`handlab.devices.lsl`).
 
 The safety limits of a binding are built here from the session script (never from the
 protocol) and handed to the driver, whose base class applies them to every command.
@@ -33,11 +36,16 @@ class DriverFactory:
         #: driver's default, Table 1 of paper 001)
         self.grades = grades
         self._armbands: dict[tuple[str | None, str | None], Any] = {}
+        self._boards: dict[tuple[str, str | None, str | None], Any] = {}
 
     def build(self, role: str, spec: Any, binding: Any, limits: Any) -> Device:
         """The device for ``role`` (protocol role ``spec``) bound by ``binding``."""
         if binding.driver == "myo":
             return self._myo_role(role, spec, binding, limits)
+        if binding.driver == "lsl":
+            return _lsl_role(role, spec, binding, self.clock)
+        if binding.driver == "brainflow":
+            return self._brainflow_role(role, spec, binding)
         return _serial_device(role, spec, binding, limits, self.clock, grades=self.grades)
 
     def _myo_role(self, role: str, spec: Any, binding: Any, limits: Any) -> Device:
@@ -68,6 +76,43 @@ class DriverFactory:
             view.limits = (limits or VibrationLimits()).with_period(spec.period_s)
         view.role = role
         return view
+
+
+    def _brainflow_role(self, role: str, spec: Any, binding: Any) -> Device:
+        """A role view of the BrainFlow board the binding names (one session per board and
+        port, shared by its EMG and IMU roles)."""
+        from handlab.devices.brainflow_board import BrainflowBoard
+
+        key = (binding.board, binding.serial_port, binding.mac_address)
+        board = self._boards.get(key)
+        if board is None:
+            board = BrainflowBoard(self.clock, binding.board, serial_port=binding.serial_port,
+                                   mac_address=binding.mac_address,
+                                   role=f"brainflow:{binding.board}")
+            self._boards[key] = board
+        if spec.kind == "emg":
+            labels = spec.channel_labels or [f"ch{i}" for i in range(spec.channels)]
+            return board.emg_role(role, labels, spec.rate_hz, spec.units,
+                                  select=binding.channels)
+        if binding.channels is not None:
+            raise DeviceValueError(f"devices.{role}.channels: an IMU role takes its channels "
+                                   f"from the protocol ({list(spec.channels)}); remove channels")
+        return board.imu_role(role, list(spec.channels), spec.rate_hz)
+
+
+def _lsl_role(role: str, spec: Any, binding: Any, clock: Callable[[], float]) -> Device:
+    """An LSL inlet for an input role, the stream named by the binding."""
+    from handlab.devices.lsl import LslEmg, LslImu, LslSmartGlove
+
+    kw: dict[str, Any] = {"name": binding.name, "type": binding.type,
+                          "source_id": binding.source_id, "timeout_s": binding.timeout_s,
+                          "select": binding.channels}
+    if spec.kind == "emg":
+        labels = spec.channel_labels or [f"ch{i}" for i in range(spec.channels)]
+        return LslEmg(role, clock, labels, spec.rate_hz, spec.units, **kw)
+    if spec.kind == "imu":
+        return LslImu(role, clock, list(spec.channels), spec.rate_hz, **kw)
+    return LslSmartGlove(role, clock, spec.rate_hz, **kw)
 
 
 def _serial_device(role: str, spec: Any, binding: Any, limits: Any,

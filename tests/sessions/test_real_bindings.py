@@ -117,7 +117,7 @@ def test_a_real_armband_binding_validates_and_shares_one_connection(tmp_path: Pa
     ('emg = { driver = "soft-glove", port = "/dev/ttyUSB0" }\nimu = { driver = "myo" }\n'
      'screen = { driver = "simulated" }\n',
      r"devices\.emg\.driver: driver 'soft-glove' cannot be a 'emg' role .* use 'simulated', "
-     r"'myo'"),
+     r"'brainflow', 'lsl', 'myo'"),
     ('emg = { driver = "myoo" }\nimu = { driver = "myo" }\nscreen = { driver = "simulated" }\n',
      r"devices\.emg\.driver: unknown driver 'myoo'.*Did you mean 'myo'\?"),
     ('emg = { driver = "simulated" }\nimu = { driver = "myo" }\nscreen = { driver = "simulated" }\n',
@@ -531,7 +531,7 @@ def test_the_driver_names_of_session_scripts_are_the_registered_drivers() -> Non
 
     serial_names = set(typing.get_args(SerialBinding.model_fields["driver"].annotation))
     assert serial_names == set(DRIVERS)
-    assert set(DRIVER_ROLES) == serial_names | {"myo"}
+    assert set(DRIVER_ROLES) == serial_names | {"myo", "lsl", "brainflow"}
 
 
 def test_validate_says_what_the_session_script_changed_in_the_schedule(
