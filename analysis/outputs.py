@@ -38,7 +38,7 @@ logger = logging.getLogger(__name__)
 #: File name of the manifest in a finished output folder.
 MANIFEST = ".handlab-output.json"
 _FORMAT = 1
-_KINDS = ("export", "report", "bids")
+_KINDS = ("export", "report", "bids", "power")
 #: What a finished folder of each kind held before manifests were written: such a folder is
 #: recognised as an earlier output and may be replaced.
 _LEGACY_CONTENT = {

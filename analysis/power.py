@@ -1,0 +1,294 @@
+"""Statistical power of a protocol's analyses: by simulation over a population, or from a pilot.
+
+Simulation (:func:`simulated_power`): from a population of simulated subjects (see
+:mod:`handlab.sessions.population`), draw ``draws`` cohorts of ``n`` distinct subjects for each
+cohort size, run every test the protocol's report sections decide
+(:mod:`handlab.analysis.power_tests`) on each cohort and count the significant results at
+the protocol's ``[analysis] alpha``. Power is significant cohorts / drawn cohorts, with a
+Clopper-Pearson 95 % interval; a cohort that cannot be analysed (fewer than 2 complete subjects
+after listwise deletion, no error variance) counts as not significant, and its share is
+reported as ``lost``. The cohorts are drawn by a :class:`numpy.random.Generator` seeded with
+``[seed, 0x504F57, n]`` (the same cohorts for every test), so the table depends only on the
+population, the seed, the sizes and the number of draws.
+
+Pilot (:func:`pilot_power`): the same table computed analytically from the effect sizes,
+correlations and epsilons observed in a finished study's store; see its docstring for what each
+formula assumes.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import tomllib
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+from scipy import stats as _st
+
+from handlab.analysis.errors import AnalysisError
+from handlab.analysis.power_tests import Excluded, SubjectTests, subject_tests
+from handlab.analysis.stats import _effect
+
+__all__ = ["POWER_COLUMNS", "PILOT_COLUMNS", "ROWS_FILE", "write_subject_rows",
+           "population_trials", "simulated_power", "pilot_power", "clopper_pearson",
+           "smallest_n", "store_tests", "TARGETS"]
+
+logger = logging.getLogger(__name__)
+
+#: Columns of the table :func:`simulated_power` returns (power.csv).
+POWER_COLUMNS = ["analysis", "effect", "n", "draws", "significant", "power", "ci_low",
+                 "ci_high", "lost", "lost_share"]
+#: Columns of the table :func:`pilot_power` returns.
+PILOT_COLUMNS = ["analysis", "effect", "n", "power_ncf", "power_pingouin", "effect_size",
+                 "eps_gg", "corr", "pilot_n"]
+#: The file each population subject's analysis rows are kept in.
+ROWS_FILE = "rows.csv"
+#: Power levels whose smallest cohort size the report names.
+TARGETS = (0.8, 0.9)
+
+
+def write_subject_rows(store_path: Path, folder: Path) -> None:
+    """Write the trials table of one subject's store (with its ``kind`` column) to
+    ``folder/rows.csv``: the population hook that keeps the analysis rows beside the store."""
+    from handlab.analysis.store_io import trials_table
+    from handlab.sessions.store import StoreReader
+
+    with StoreReader(store_path) as reader:
+        table = trials_table(reader, with_kind=True)
+    table.to_csv(Path(folder) / ROWS_FILE, index=False)
+
+
+def population_trials(folder: str | Path, n_subjects: int) -> tuple[pd.DataFrame, list[str],
+                                                                    dict[str, Any]]:
+    """The trials table of a finished population, its subjects in index order, and its protocol.
+
+    Raises
+    ------
+    AnalysisError
+        A subject is not finished, or its rows are missing.
+    """
+    from handlab.sessions.population import subject_folder, subject_id
+
+    folder = Path(folder)
+    frames, subjects = [], []
+    for i in range(n_subjects):
+        sub = subject_folder(folder, i)
+        rows = sub / ROWS_FILE
+        if not rows.is_file():
+            if not (sub / "store.sqlite").is_file():
+                raise AnalysisError(f"population {str(folder)!r}: subject {i + 1} is not "
+                                    "simulated; run the sweep to finish the population")
+            write_subject_rows(sub / "store.sqlite", sub)
+        frames.append(pd.read_csv(rows))
+        subjects.append(subject_id(i))
+    protocol = tomllib.loads((folder / "protocol.toml").read_text(encoding="utf-8"))
+    return pd.concat(frames, ignore_index=True), subjects, protocol
+
+
+def clopper_pearson(k: int, n: int, level: float = 0.95) -> tuple[float, float]:
+    """Exact (Clopper-Pearson) interval of a binomial proportion ``k / n``."""
+    a = 1.0 - level
+    lo = 0.0 if k == 0 else float(_st.beta.ppf(a / 2, k, n - k + 1))
+    hi = 1.0 if k == n else float(_st.beta.ppf(1 - a / 2, k + 1, n - k))
+    return lo, hi
+
+
+def _check_sizes(sizes: Sequence[int], n_population: int | None) -> list[int]:
+    out = []
+    for n in sizes:
+        if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 2:
+            raise AnalysisError(f"--n: cohort sizes must be whole numbers >= 2; got {n!r}")
+        if n_population is not None and n > n_population:
+            raise AnalysisError(f"--n: a cohort of {n} subjects cannot be drawn from a "
+                                f"population of {n_population}; use --n up to {n_population} "
+                                "or a larger --population")
+        out.append(int(n))
+    return sorted(set(out))
+
+
+def simulated_power(tests: list[SubjectTests], sizes: Sequence[int], draws: int,
+                    seed: int) -> pd.DataFrame:
+    """Power of every test for each cohort size, from ``draws`` cohorts drawn without
+    replacement from the tests' subjects.
+
+    Returns
+    -------
+    DataFrame
+        Columns :data:`POWER_COLUMNS`: ``analysis, effect, n, draws``, ``significant`` (cohorts
+        with p < alpha), ``power`` (significant / draws), ``ci_low, ci_high`` (Clopper-Pearson
+        95 %), ``lost`` (cohorts the analysis could not be run on) and ``lost_share``.
+    """
+    if isinstance(draws, bool) or not isinstance(draws, int) or draws < 1:
+        raise AnalysisError(f"--draws: expected a whole number >= 1; got {draws!r}")
+    n_pop = len(tests[0].subjects)
+    sizes = _check_sizes(sizes, n_pop)
+    records = []
+    for n in sizes:
+        rng = np.random.default_rng([int(seed), 0x504F57, n])
+        cohorts = [rng.choice(n_pop, size=n, replace=False) for _ in range(draws)]
+        for t in tests:
+            sig = dict.fromkeys(t.effects, 0)
+            lost = 0
+            for rows in cohorts:
+                try:
+                    ps = t.decide(rows)
+                except Excluded:
+                    lost += 1
+                    continue
+                for e, p in ps.items():
+                    sig[e] += int(p < t.alpha)
+            for e in t.effects:
+                lo, hi = clopper_pearson(sig[e], draws)
+                records.append(dict(analysis=t.analysis, effect=e, n=n, draws=draws,
+                                    significant=sig[e], power=sig[e] / draws, ci_low=lo,
+                                    ci_high=hi, lost=lost, lost_share=lost / draws))
+    return pd.DataFrame(records, columns=POWER_COLUMNS)
+
+
+def smallest_n(table: pd.DataFrame, column: str = "power") -> pd.DataFrame:
+    """Per analysis and effect, the smallest cohort size whose ``column`` reaches each of
+    :data:`TARGETS` (``None``: not reached at the sizes computed)."""
+    out = []
+    for (a, e), g in table.groupby(["analysis", "effect"], sort=False):
+        g = g.sort_values("n")
+        row = {"analysis": a, "effect": e}
+        for target in TARGETS:
+            hit = g[g[column] >= target]
+            row[f"n_{target:g}"] = None if hit.empty else int(hit["n"].iloc[0])
+        out.append(row)
+    return pd.DataFrame(out, dtype=object)       # None stays None: "not reached"
+
+
+# -- pilot ----------------------------------------------------------------------------------------
+
+def _mean_corr(y: np.ndarray) -> float:
+    """Mean correlation between the columns of ``y`` (Fisher r-to-z averaged)."""
+    r = np.corrcoef(y, rowvar=False)
+    iu = np.triu_indices_from(r, k=1)
+    z = np.arctanh(np.clip(r[iu], -0.999999, 0.999999))
+    return float(np.tanh(z.mean()))
+
+
+def _level_means(t: SubjectTests, y: np.ndarray, effect: str) -> np.ndarray | None:
+    """Per-subject means of the levels of a main effect (cells averaged over the other
+    factor), or None for an interaction."""
+    if t.grid is None or effect not in t.main:
+        return None
+    grid = y.reshape(len(y), *t.grid)
+    return grid.mean(axis=2) if t.main[effect] == 0 else grid.mean(axis=1)
+
+
+def pilot_power(tests: list[SubjectTests], sizes: Sequence[int]) -> pd.DataFrame:
+    """Analytic power of every test for each cohort size, from a pilot's observed values.
+
+    For each ANOVA effect (subjects with a complete set of cells only, as the ANOVA uses them):
+
+    * ``power_ncf`` — noncentral F (:class:`statsmodels.stats.power.FTestPowerF2`, whose
+      arguments are Cohen's f^2 and the numerator and denominator df in that order; the older
+      ``FTestPower`` passes them swapped to its power function). The effect's
+      orthonormal contrasts Z = Y C (p = df1 columns) are taken to be multivariate normal with
+      the observed mean and a covariance whose eigenvalue spread is summarised by the observed
+      Greenhouse-Geisser epsilon. Cohen's f^2 = |mean Z|^2 / (p sigma^2), sigma^2 =
+      tr(E) / (p (n0 - 1)), estimated from the pilot's n0 subjects (the observed effect is
+      taken as the true one, which overstates small effects); noncentrality
+      lambda = n p f^2 eps, df (eps p, eps p (n - 1)), the test at ``alpha``. It covers main
+      effects and interactions.
+    * ``power_pingouin`` — :func:`pingouin.power_rm_anova` for main effects: a one-way design
+      on the levels' per-subject means, with G*Power's f^2 = var(level means) / mean within-level
+      variance, the mean correlation between the levels (r-to-z averaged) and the observed
+      epsilon; it assumes equal variances and correlations across levels (compound symmetry
+      up to the epsilon) and, like G*Power, ignores the other factor. Under compound symmetry
+      it gives the same noncentrality as ``power_ncf``. Empty for an interaction.
+
+    For each paired test: ``power_ncf`` is the paired t-test's power
+    (:class:`statsmodels.stats.power.TTestPower`, two-sided) at the observed d_z = mean
+    difference / SD of differences, assuming normal differences; the Wilcoxon test has no
+    analytic power here (empty).
+
+    Returns
+    -------
+    DataFrame
+        Columns :data:`PILOT_COLUMNS`: ``analysis, effect, n``, ``power_ncf``,
+        ``power_pingouin`` (NaN where it does not apply), ``effect_size`` (Cohen's f, or d_z),
+        ``eps_gg``, ``corr`` (mean correlation used by pingouin), ``pilot_n``.
+
+        ``attrs["skipped"]`` says which tests had fewer than 3 complete subjects (left out).
+
+    Raises
+    ------
+    AnalysisError
+        Every test has fewer than 3 complete subjects in the pilot.
+    """
+    import pingouin
+    from statsmodels.stats.power import FTestPowerF2, TTestPower
+
+    sizes = _check_sizes(sizes, None)
+    records = []
+    skipped = []
+    for t in tests:
+        y = t.complete(np.arange(len(t.subjects)))
+        n0 = len(y)
+        if n0 < 3:
+            skipped.append(f"{t.analysis}: the pilot has {n0} subjects with a value in every "
+                           "cell; an analytic power needs at least 3")
+            continue
+        if t.kind == "paired":
+            d = y[:, 0] - y[:, 1]
+            sd = float(d.std(ddof=1))
+            dz = float(d.mean()) / sd if sd > 0 else math.inf
+            for n in sizes:
+                pw = (1.0 if not math.isfinite(dz) else
+                      float(TTestPower().power(effect_size=abs(dz), nobs=n, alpha=t.alpha)))
+                records.append(dict(analysis=t.analysis, effect=t.effects[0], n=n, power_ncf=pw,
+                                    power_pingouin=np.nan, effect_size=dz, eps_gg=np.nan,
+                                    corr=np.nan, pilot_n=n0))
+            continue
+        for name, c in t.contrasts.items():
+            e = _effect(name, y, c)
+            p, eps = int(e["df1"]), float(e["eps_gg"])
+            f2 = e["ss_effect"] * (n0 - 1) / (n0 * e["ss_error"])
+            means = _level_means(t, y, name)
+            corr = _mean_corr(means) if means is not None else np.nan
+            fg2 = (float(np.var(means.mean(axis=0))) / float(np.mean(means.var(axis=0, ddof=1)))
+                   if means is not None else np.nan)
+            for n in sizes:
+                pw = float(FTestPowerF2().power(effect_size=f2, df_num=eps * p,
+                                                df_denom=eps * p * (n - 1), alpha=t.alpha,
+                                                ncc=0))
+                pg = (float(pingouin.power_rm_anova(eta_squared=fg2 / (1 + fg2), m=p + 1, n=n,
+                                                    alpha=t.alpha, corr=corr, epsilon=eps))
+                      if means is not None else np.nan)
+                records.append(dict(analysis=t.analysis, effect=name, n=n, power_ncf=pw,
+                                    power_pingouin=pg, effect_size=math.sqrt(f2), eps_gg=eps,
+                                    corr=corr, pilot_n=n0))
+    if not records:
+        raise AnalysisError("; ".join(skipped))
+    table = pd.DataFrame(records, columns=PILOT_COLUMNS)
+    table.attrs["skipped"] = skipped
+    return table
+
+
+def store_tests(store_path: str | Path) -> tuple[list[SubjectTests], list[str], dict[str, Any]]:
+    """The tests of a finished study's store (its first session's protocol), its sections
+    without tests and the protocol."""
+    from handlab.analysis.store_io import session_protocol, trials_table
+    from handlab.sessions.store import StoreReader
+
+    path = Path(store_path)
+    if not path.is_file():
+        raise AnalysisError(f"--pilot: store {str(path)!r} does not exist")
+    with StoreReader(path) as reader:
+        trials = trials_table(reader, with_kind=True)
+        sessions = reader.sessions()
+        if not sessions:
+            raise AnalysisError(f"--pilot: store {str(path)!r} holds no session")
+        protocol = session_protocol(reader, sessions[0]["name"])
+    if len(sessions) > 1:
+        trials = trials.assign(subject=trials["session"] + "/" + trials["subject"])
+    subjects = sorted(trials["subject"].unique())
+    tests, without = subject_tests(protocol, trials, subjects)
+    return tests, without, protocol

@@ -1,0 +1,206 @@
+"""Simulated populations: seeding per subject, identity, resumption and parallel engines."""
+
+from __future__ import annotations
+
+import functools
+import json
+import os
+import sys
+import tomllib
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from handlab.analysis.power import ROWS_FILE, write_subject_rows
+from handlab.sessions.errors import RunError
+from handlab.sessions.population import (POPULATION_FILE, population_identity,
+                                         simulate_population, subject_folder, subject_id,
+                                         subject_script, subject_seed)
+from handlab.sessions.schema import load_session
+
+N_SUBJECTS = 4
+
+
+def _tiny_session(short_session, folder: Path) -> Path:
+    """The short force-tracking session with 5 s levels and 1 s rests (fast populations)."""
+    folder.mkdir(parents=True, exist_ok=True)
+    proto = folder / "short-protocol.toml"
+    text = short_session.replace_once(short_session.library_protocol.read_text(),
+                                      "level_duration_s = 100", "level_duration_s = 5")
+    proto.write_text(short_session.replace_once(text, "rest_after_s = 600", "rest_after_s = 1"))
+    path = folder / "session.toml"
+    path.write_text(short_session.replace_once(short_session.template.read_text(),
+                                               "@PROTOCOL@", str(proto)))
+    return path
+
+
+@pytest.fixture(scope="module")
+def tiny(short_session, tmp_path_factory) -> Path:
+    return _tiny_session(short_session, tmp_path_factory.mktemp("tiny"))
+
+
+@pytest.fixture(scope="module")
+def one_worker(tiny: Path, tmp_path_factory) -> Path:
+    """A population of 4 subjects simulated by one local worker process."""
+    folder = tmp_path_factory.mktemp("pop1") / "population"
+    summary = simulate_population(tiny, folder, N_SUBJECTS, workers=1, after=write_subject_rows)
+    assert summary.simulated == list(range(N_SUBJECTS))
+    return folder
+
+
+def _rows(folder: Path) -> list[pd.DataFrame]:
+    return [pd.read_csv(subject_folder(folder, i) / ROWS_FILE) for i in range(N_SUBJECTS)]
+
+
+def _assert_same_population(a: Path, b: Path) -> None:
+    for i, (ra, rb) in enumerate(zip(_rows(a), _rows(b))):
+        assert len(ra) > 0, f"subject {i} has no rows"
+        pd.testing.assert_frame_equal(ra, rb)
+
+
+# -- seeding and scripts --------------------------------------------------------------------------
+
+def test_subject_seeds_depend_on_seed_and_index_only():
+    seeds = [subject_seed(7, i) for i in range(50)]
+    assert len(set(seeds)) == 50
+    assert seeds == [subject_seed(7, i) for i in range(50)]
+    assert subject_seed(8, 0) != subject_seed(7, 0)
+    assert all(0 <= s < 2**63 for s in seeds)
+
+
+def test_subject_script_is_a_one_subject_session(tiny: Path, tmp_path: Path):
+    loaded = load_session(tiny)
+    text = subject_script(loaded.text, 11, 7, str(loaded.protocol.path))
+    data = tomllib.loads(text)
+    assert data["subjects"]["ids"] == [subject_id(11)] == ["pop-000012"]
+    assert data["session"]["seed"] == subject_seed(7, 11)
+    assert data["devices"] == tomllib.loads(loaded.text)["devices"]
+    path = tmp_path / "s.toml"
+    path.write_text(text)
+    again = load_session(path)
+    assert again.model.subjects.ids == ["pop-000012"]
+    assert again.protocol.sha256 == loaded.protocol.sha256
+
+
+# -- identity -------------------------------------------------------------------------------------
+
+def test_another_population_in_the_folder_is_refused(tiny: Path, tmp_path: Path):
+    folder = tmp_path / "population"
+    folder.mkdir()
+    identity = population_identity(tiny, 5)
+    (folder / POPULATION_FILE).write_text(json.dumps(identity))
+    with pytest.raises(RunError, match=r"holds another population: its population size "
+                                       r"\(--population\) is 5, this sweep's is 3"):
+        simulate_population(tiny, folder, 3, workers=1)
+    with pytest.raises(RunError, match=r"its seed is 7, this sweep's is 8"):
+        simulate_population(tiny, folder, 5, seed=8, workers=1)
+
+
+def test_a_folder_that_is_not_a_population_is_refused(tiny: Path, tmp_path: Path):
+    (tmp_path / "notes.txt").write_text("mine")
+    with pytest.raises(RunError, match="is not empty and holds no population.json"):
+        simulate_population(tiny, tmp_path, 2, workers=1)
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    ({"workers": 0}, r"--workers: expected a whole number >= 1; got 0"),
+    ({"workers": 2, "scheduler": "tcp://127.0.0.1:1"}, "not both"),
+])
+def test_bad_engine_options(tiny: Path, tmp_path: Path, kwargs, match):
+    with pytest.raises(RunError, match=match):
+        simulate_population(tiny, tmp_path / "p", 2, **kwargs)
+
+
+# -- resumption -----------------------------------------------------------------------------------
+
+@pytest.mark.slow
+def test_a_finished_population_is_reused_and_a_lost_subject_is_simulated_again(
+        one_worker: Path, tiny: Path):
+    summary = simulate_population(tiny, one_worker, N_SUBJECTS, workers=1,
+                                  after=write_subject_rows)
+    assert summary.simulated == [] and summary.reused == list(range(N_SUBJECTS))
+    # a partial folder left by a worker that died is removed and that subject is run again
+    final = subject_folder(one_worker, 2)
+    kept = pd.read_csv(final / ROWS_FILE)
+    partial = final.parent / f".{final.name}.partial-99999-dead"
+    os.rename(final, partial)
+    summary = simulate_population(tiny, one_worker, N_SUBJECTS, workers=1,
+                                  after=write_subject_rows)
+    assert summary.simulated == [2]
+    assert not partial.exists()
+    pd.testing.assert_frame_equal(pd.read_csv(final / ROWS_FILE), kept)
+
+
+# -- engines --------------------------------------------------------------------------------------
+
+def kill_once(marker: Path, index: int, store_path: Path, folder: Path) -> None:
+    """The population hook of the kill tests: the worker simulating subject ``index`` dies
+    (once, before publishing it) unless ``marker`` exists; then the rows are written."""
+    if Path(folder).name.startswith(f".{index + 1:06d}.") and not marker.exists():
+        marker.write_text("killed once")
+        os._exit(9)
+    write_subject_rows(store_path, folder)
+
+
+@pytest.mark.slow
+def test_two_workers_give_the_same_population_as_one(one_worker: Path, tiny: Path,
+                                                     tmp_path: Path):
+    folder = tmp_path / "population"
+    summary = simulate_population(tiny, folder, N_SUBJECTS, workers=2, after=write_subject_rows)
+    assert summary.simulated == list(range(N_SUBJECTS)) and summary.lost == []
+    _assert_same_population(one_worker, folder)
+
+
+@pytest.mark.slow
+def test_a_worker_that_dies_loses_only_its_subject(one_worker: Path, tiny: Path,
+                                                   tmp_path: Path):
+    marker = tmp_path / "killed"
+    folder = tmp_path / "population"
+    lines: list[str] = []
+    summary = simulate_population(tiny, folder, N_SUBJECTS, workers=2,
+                                  after=functools.partial(kill_once, marker, 1),
+                                  progress=lines.append)
+    assert marker.exists()
+    assert summary.lost == [1]
+    assert summary.simulated == list(range(N_SUBJECTS))
+    assert any("subject 2 (pop-000002): its worker process died (exit code 9)" in m
+               for m in lines)
+    _assert_same_population(one_worker, folder)
+
+
+@pytest.fixture(scope="module")
+def dask_cluster():
+    distributed = pytest.importorskip("distributed")
+    import cloudpickle
+
+    # the kill hook lives in this test module, which the workers cannot import
+    cloudpickle.register_pickle_by_value(sys.modules[__name__])
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  host="127.0.0.1", dashboard_address=None) as cluster:
+        yield cluster
+    cloudpickle.unregister_pickle_by_value(sys.modules[__name__])
+
+
+@pytest.mark.slow
+def test_a_dask_cluster_gives_the_same_population(one_worker: Path, tiny: Path,
+                                                  tmp_path: Path, dask_cluster):
+    folder = tmp_path / "population"
+    marker = tmp_path / "killed"
+    summary = simulate_population(tiny, folder, N_SUBJECTS,
+                                  scheduler=dask_cluster.scheduler_address,
+                                  after=functools.partial(kill_once, marker, 3))
+    assert marker.exists()          # the worker simulating subject 4 died once
+    assert summary.simulated == list(range(N_SUBJECTS))
+    assert summary.engine.startswith("dask distributed at tcp://127.0.0.1:")
+    _assert_same_population(one_worker, folder)
+
+
+def test_an_unreachable_scheduler_is_a_clear_error(tiny: Path, tmp_path: Path):
+    pytest.importorskip("distributed")
+    import dask
+
+    with dask.config.set({"distributed.comm.timeouts.connect": "2s"}), pytest.raises(
+            RunError, match=r"--scheduler tcp://127\.0\.0\.1:9: cannot reach a Dask "
+                            "scheduler there"):
+        simulate_population(tiny, tmp_path / "p", 2, scheduler="tcp://127.0.0.1:9")
