@@ -19,7 +19,7 @@ from handlab.protocols.context import EmergencyStopped, Recorder, TrialContext, 
 from handlab.protocols.kinds import kind_for
 from handlab.protocols.plan import PlanEntry, expand_plan
 
-from .errors import RunError
+from .errors import RunError, StoreError
 from .prompts import AutoPrompter, ConsolePrompter
 from .rig import SessionRig
 from .schema import LoadedSession, load_session
@@ -98,7 +98,9 @@ def run_session(session_path: str | Path, *, store_path: str | Path | None = Non
         Overrides the script's seed (a new session only).
     resume : bool
         Finish an interrupted session: attempts left running are marked aborted and every plan
-        entry without a completed attempt runs again; completed trials never run twice.
+        entry without a completed attempt runs again; completed trials never run twice. The
+        store is checked first (:meth:`~handlab.sessions.store.Store.verify`): a session whose
+        stored data are damaged is not resumed (a StoreError names the trial).
     progress : callable, optional
         Called with one line per trial.
     stop_when : callable, optional
@@ -114,6 +116,10 @@ def run_session(session_path: str | Path, *, store_path: str | Path | None = Non
     if resume and not store_path.is_file():
         raise RunError(f"--resume: store {str(store_path)!r} does not exist; run without "
                        "--resume to start the session")
+    if resume and store_path.stat().st_size == 0:
+        raise StoreError(f"--resume: store {str(store_path)!r} is an empty file (0 bytes), so it "
+                         "holds no session to resume; if it was a store, it was truncated: "
+                         "restore it from a backup")
     store = Store(store_path)
     try:
         found = store.find_session(sm.session.id)
@@ -129,6 +135,7 @@ def run_session(session_path: str | Path, *, store_path: str | Path | None = Non
         subjects = list(sm.subjects.ids)
         if found:
             sid = found[0]
+            _check_intact(store, sm.session.id)
             row = store.session_row(sid)
             for what, path, stored, now in (
                     ("session script", loaded.path, row["session_sha256"], loaded.sha256),
@@ -173,6 +180,17 @@ def run_session(session_path: str | Path, *, store_path: str | Path | None = Non
         store.close()
 
 
+def _check_intact(store: Store, session: str) -> None:
+    """Before a resume: SQLite's check and the checksums of the session's rows (a damaged
+    session is not resumed); damage in other sessions of the store is logged."""
+    report = store.verify()
+    report.raise_if_damaged("the session was not resumed", session=session)
+    for other in report.sessions:
+        if other.name != session and not other.ok:
+            logger.warning("store %s: session %r is damaged (%d item(s)); run handlab verify",
+                           store.path, other.name, len(other.damage))
+
+
 def _make_clock(loaded: LoadedSession, start_s: float) -> Clock:
     want = loaded.model.session.clock or ("simulated" if loaded.all_simulated else "wall")
     if want == "simulated" and not loaded.all_simulated:
@@ -207,9 +225,11 @@ def _run_plan(store: Store, sid: int, loaded: LoadedSession, plan: list[PlanEntr
                             "them with 'handlab devices check SESSION.toml'; then run again "
                             "with --resume") from exc
     current_subject = None
+    publisher = None
     armed = rig.estop.armed()           # Ctrl-C: actuators safe at once, then ask
     armed.__enter__()
     try:
+        publisher = _lsl_publisher(loaded, clock, store, sid)
         for entry in plan:
             if entry.index in done:
                 continue
@@ -223,7 +243,8 @@ def _run_plan(store: Store, sid: int, loaded: LoadedSession, plan: list[PlanEntr
                 try:
                     _wait_for_inputs(store, sid, rig, clock)
                     status, reason = _run_attempt(store, sid, loaded, entry, profiles, rig,
-                                                  clock, prompter, models, seed, tick_times)
+                                                  clock, prompter, models, seed, tick_times,
+                                                  publisher)
                 except EmergencyStopped as stop:     # between trials: nothing to mark
                     rig.safe_state()
                     status, reason = "stopped", f"emergency stop ({stop.source})"
@@ -234,6 +255,9 @@ def _run_plan(store: Store, sid: int, loaded: LoadedSession, plan: list[PlanEntr
                     store.add_event(sid, clock.now(), "decision",
                                     f"after the emergency stop: {answer}",
                                     {"plan_index": entry.index, "reason": reason})
+                    if publisher is not None:
+                        publisher.event(clock.now(), "emergency-stop", f"{reason}: {answer}",
+                                        {"plan_index": entry.index})
                     say(f"{entry.subject} {entry.block} #{entry.trial} {entry.kind}: {reason}; "
                         f"{answer}")
                     if answer == "retry":
@@ -269,10 +293,15 @@ def _run_plan(store: Store, sid: int, loaded: LoadedSession, plan: list[PlanEntr
         store.set_session_status(sid, "completed" if skipped == 0 else "incomplete")
     except BaseException:
         rig.safe_state()
-        store.set_session_status(sid, "interrupted")
+        try:
+            store.set_session_status(sid, "interrupted")
+        except StoreError as exc:        # e.g. a full disk: the first error is the one to report
+            logger.error("%s", exc)
         raise
     finally:
         armed.__exit__(None, None, None)
+        if publisher is not None:
+            publisher.close()
         try:
             rig.close()
         except Exception as exc:  # the run's own outcome (or error) is what to report
@@ -298,6 +327,25 @@ def _wait_for_inputs(store: Store, sid: int, rig: SessionRig, clock: Clock) -> N
                     else f"{', '.join(silent)} streaming again")
 
 
+def _lsl_publisher(loaded: LoadedSession, clock: Clock, store: Store, sid: int) -> Any:
+    """With ``[lsl] publish = true``: the open :class:`handlab.devices.lsl.LslPublisher` the
+    attempts report to (trial start, trial end with the record, emergency stops), its clock
+    offset stored as a session event; None otherwise."""
+    spec = loaded.model.lsl
+    if not spec.publish:
+        return None
+    from handlab.devices.lsl import LslPublisher
+
+    sm = loaded.model
+    publisher = LslPublisher(sm.session.id, sm.session.study, list(sm.subjects.ids), clock.now,
+                             loaded.protocol.model.roles,
+                             wait_for_consumers_s=spec.wait_for_consumers_s)
+    facts = publisher.open()
+    store.add_event(sid, clock.now(), "lsl", f"publishing on LSL: {', '.join(facts['streams'])}",
+                    facts)
+    return publisher
+
+
 def _cond(entry: PlanEntry) -> str:
     return " ".join(f"{k}={v}" for k, v in entry.conditions.items())
 
@@ -305,16 +353,29 @@ def _cond(entry: PlanEntry) -> str:
 def _run_attempt(store: Store, sid: int, loaded: LoadedSession, entry: PlanEntry,
                  profiles: dict[str, Any], rig: SessionRig, clock: Clock,
                  prompter: Any, models: _StoreModels, seed: int,
-                 tick_times: list[float] | None = None) -> tuple[str, str | None]:
+                 tick_times: list[float] | None = None,
+                 publisher: Any = None) -> tuple[str, str | None]:
     started = clock.now()
+
+    def finish(record: TrialRecord) -> None:
+        store.finish_attempt(sid, aid, record)
+        if publisher is not None:
+            publisher.trial_ended(clock.now(), entry.to_dict(), record.status, record.events,
+                                  record.streams)
+
     recorder = Recorder()
     status, reason = "completed", None
     summary: dict[str, Any] = {}
     results: list[dict[str, Any]] = []
     ctx: TrialContext | None = None
     aid = store.begin_attempt(sid, entry.to_dict(), started)
+    if publisher is not None:
+        publisher.trial_started(started, entry.to_dict())
     try:  # from here on, whatever happens is recorded against this attempt
         rig.start_attempt(profiles.get(entry.subject), entry.subject_index, entry.index, started)
+        for role, device in rig.devices.items():   # how an input's stamps reach session time
+            if callable(getattr(device, "clock_facts", None)):
+                recorder.event(started, "device-clock", role, device.clock_facts())
         prompter.recorder = recorder
         ctx = TrialContext(protocol=loaded.protocol.model, entry=entry, rig=rig, clock=clock,
                            prompter=prompter, models=models, recorder=recorder,
@@ -333,7 +394,7 @@ def _run_attempt(store: Store, sid: int, loaded: LoadedSession, entry: PlanEntry
         recorder.event(clock.now(), "emergency-stop",
                        f"{source}: actuators made safe" if not unsafe else
                        f"{source}: safe state FAILED for {'; '.join(unsafe)}")
-        store.finish_attempt(sid, aid, TrialRecord(
+        finish(TrialRecord(
             status="aborted", duration_s=clock.now() - started,
             outcome={"reason": f"emergency stop ({source})"}, events=recorder.events,
             streams=recorder.streams()))
@@ -344,13 +405,13 @@ def _run_attempt(store: Store, sid: int, loaded: LoadedSession, entry: PlanEntry
         rig.safe_state()
         reason = f"fault: {type(exc).__name__}: {exc}"
         recorder.event(clock.now(), "fault", reason)
-        store.finish_attempt(sid, aid, TrialRecord(
+        finish(TrialRecord(
             status="failed", duration_s=clock.now() - started, outcome={"reason": reason},
             events=recorder.events, streams=recorder.streams()))
         raise
     finally:
         prompter.recorder = None
-    store.finish_attempt(sid, aid, TrialRecord(
+    finish(TrialRecord(
         status=status, duration_s=round(clock.now() - started, 9),
         outcome={} if reason is None else {"reason": reason}, summary=summary, results=results,
         events=recorder.events, streams=recorder.streams(),

@@ -13,12 +13,16 @@ from typing import Annotated, Any, Literal, Union
 from pydantic import AfterValidator, BeforeValidator, Field, model_validator
 
 from handlab.models.checks import did_you_mean
+from handlab.protocols.bounds import (MAX_BAUDRATE, MAX_DURATION_S, MAX_INTEGER, MAX_ITEMS,
+                                      MAX_REPETITIONS, MAX_SUBJECTS, SEED_MAX)
 from handlab.protocols.errors import ProtocolError
-from handlab.protocols.loader import LoadedProtocol, load_protocol, read_toml, validate_model
+from handlab.protocols.loader import (LoadedProtocol, library_protocol_path, load_protocol,
+                                      read_toml, validate_model)
+from handlab.protocols.plan import plan_problems
 from handlab.protocols.schema import Frozen
 
 __all__ = ["SessionInfo", "SubjectsSpec", "DeviceBinding", "SimulatedBinding", "MyoBinding",
-           "SerialBinding", "SafetySpec", "ScheduleSpec", "SessionScript", "LoadedSession",
+           "SerialBinding", "LslBinding", "BrainflowBinding", "LslSpec", "SafetySpec", "ScheduleSpec", "SessionScript", "LoadedSession",
            "load_session", "SUBJECT_ID_PATTERN", "DRIVER_ROLES", "ROLE_LIMITS", "role_limits"]
 
 #: The rule of a subject id: up to 8 letters, an optional '-' or '_', then 1 to 6 digits.
@@ -59,8 +63,11 @@ def _number(expected: str) -> BeforeValidator:
 
 _SessionId = Annotated[str, AfterValidator(_session_id)]
 _SubjectId = Annotated[str, AfterValidator(_subject_id)]
-_Seconds = Annotated[float, _number("a number of seconds > 0"), Field(gt=0)]
-_PositiveInt = Annotated[int, _number("a positive integer"), Field(gt=0)]
+# Frozen refuses inf and nan in every number; the upper bounds are handlab.protocols.bounds'.
+_Seconds = Annotated[float, _number("a number of seconds > 0"), Field(gt=0, le=MAX_DURATION_S)]
+_Repetitions = Annotated[int, _number("a positive integer"), Field(gt=0, le=MAX_REPETITIONS)]
+_Baudrate = Annotated[int, _number("a positive integer"), Field(gt=0, le=MAX_BAUDRATE)]
+_Integer = Annotated[int, Field(ge=-MAX_INTEGER, le=MAX_INTEGER)]
 
 
 class SessionInfo(Frozen):
@@ -69,13 +76,15 @@ class SessionInfo(Frozen):
     ``id`` and ``study`` name the session and the study in the store (the study also names
     the default store file, ``handlab-data/<study>.sqlite``): they use lower-case letters,
     digits, ``-`` and ``_``, start with a letter or digit and have at most 64 characters
-    (``force-tracking-pilot``). ``seed`` is an integer >= 0 (not a boolean).
+    (``force-tracking-pilot``). ``seed`` is an integer from 0 to 2**63 - 1 (not a boolean).
+    ``protocol`` is a path to a protocol file (relative to the session script) or
+    ``library:<name>``, a protocol of :data:`handlab.protocols.LIBRARY_DIR`.
     """
 
     id: _SessionId
     study: _SessionId
     protocol: str
-    seed: Annotated[int, _number("an integer >= 0"), Field(ge=0, lt=2**63)] = 0
+    seed: Annotated[int, _number("an integer >= 0"), Field(ge=0, le=SEED_MAX)] = 0
     store: str | None = None
     experimenter: Literal["auto", "console"] = "auto"
     clock: Literal["simulated", "wall"] | None = None
@@ -91,7 +100,7 @@ class SubjectsSpec(Frozen):
     upper-case letters, as subject codes usually do.
     """
 
-    ids: list[_SubjectId] = Field(min_length=1)
+    ids: list[_SubjectId] = Field(min_length=1, max_length=MAX_SUBJECTS)
     simulated: bool = False
     cohort: Literal["default"] = "default"
 
@@ -112,6 +121,8 @@ DRIVER_ROLES: dict[str, tuple[str, ...]] = {
     "vibro-motor": ("vibrotactile",),
     "serial-hand": ("hand",),
     "hitdlr-hand": ("prosthetic-hand",),
+    "lsl": ("emg", "imu", "smart-glove"),
+    "brainflow": ("emg", "imu"),
 }
 
 #: Role kinds whose simulated devices synthesise the subject's own signals.
@@ -139,7 +150,8 @@ class _Binding(Frozen):
     five sample periods, at least 0.25 s).
     """
 
-    limits: dict[str, Annotated[float | int, _number("a number")]] = Field(default_factory=dict)
+    limits: dict[str, Annotated[float | _Integer, _number("a number")]] = Field(
+        default_factory=dict, max_length=MAX_ITEMS)
     silence_s: _Seconds | None = None
     safe: Literal["open", "hold"] | None = None
 
@@ -169,11 +181,48 @@ class SerialBinding(_Binding):
     driver: Literal["soft-glove", "smart-glove", "stimulator", "vibro-motor", "serial-hand",
                     "hitdlr-hand"]
     port: Annotated[str, Field(min_length=1)]
-    baudrate: _PositiveInt = 115200
+    baudrate: _Baudrate = 115200
     timeout_s: _Seconds = 1.0
 
 
-DeviceBinding = Annotated[Union[SimulatedBinding, MyoBinding, SerialBinding],
+_Channel = Annotated[int, Field(ge=0, le=MAX_ITEMS)] | Annotated[str, Field(min_length=1)]
+
+
+class LslBinding(_Binding):
+    """An input read from a Lab Streaming Layer stream (``handlab.devices.lsl``), found by
+    ``name``, ``type`` and/or ``source_id`` within ``timeout_s``. ``channels`` selects the
+    role's channels from a wider stream, by index from 0 or by label."""
+
+    driver: Literal["lsl"]
+    name: Annotated[str, Field(min_length=1)] | None = None
+    type: Annotated[str, Field(min_length=1)] | None = None
+    source_id: Annotated[str, Field(min_length=1)] | None = None
+    timeout_s: _Seconds = 5.0
+    channels: list[_Channel] | None = Field(default=None, max_length=MAX_ITEMS)
+
+    @model_validator(mode="after")
+    def _named(self) -> "LslBinding":
+        if self.name is None and self.type is None and self.source_id is None:
+            raise ValueError("an LSL binding names its stream: give name, type and/or "
+                             "source_id")
+        return self
+
+
+class BrainflowBinding(_Binding):
+    """A board read through BrainFlow (``handlab.devices.brainflow_board``): ``board`` is a
+    BrainFlow board name (``"cyton"``, ``"ganglion"``, ``"synthetic"``), ``serial_port`` or
+    ``mac_address`` where it is; ``channels`` selects EMG channels by index or name. Roles bound
+    to the same board and port share one BrainFlow session."""
+
+    driver: Literal["brainflow"]
+    board: Annotated[str, Field(min_length=1)]
+    serial_port: str | None = None
+    mac_address: str | None = None
+    channels: list[_Channel] | None = Field(default=None, max_length=MAX_ITEMS)
+
+
+DeviceBinding = Annotated[Union[SimulatedBinding, MyoBinding, SerialBinding, LslBinding,
+                                BrainflowBinding],
                           Field(discriminator="driver")]
 
 
@@ -191,18 +240,30 @@ class ScheduleSpec(Frozen):
     file is stored unchanged and the session script (stored too) says what was changed.
     """
 
-    repetitions: dict[str, _PositiveInt] = Field(default_factory=dict)
-    rest_after_s: dict[str, Annotated[float, _number("a number of seconds >= 0"), Field(ge=0)]] = \
-        Field(default_factory=dict)
+    repetitions: dict[str, _Repetitions] = Field(default_factory=dict, max_length=MAX_ITEMS)
+    rest_after_s: dict[str, Annotated[float, _number("a number of seconds >= 0"),
+                                      Field(ge=0, le=MAX_DURATION_S)]] = \
+        Field(default_factory=dict, max_length=MAX_ITEMS)
     note: str = ""
+
+
+class LslSpec(Frozen):
+    """``[lsl]``: publish the session on the Lab Streaming Layer (``publish = true``): every
+    recorded stream and a marker stream of trial events (:class:`handlab.devices.lsl.LslPublisher`).
+    ``wait_for_consumers_s`` waits for a recorder to subscribe to each new outlet."""
+
+    publish: bool = False
+    wait_for_consumers_s: Annotated[float, _number("a number of seconds >= 0"),
+                                    Field(ge=0, le=MAX_DURATION_S)] = 0.0
 
 
 class SessionScript(Frozen):
     session: SessionInfo
     subjects: SubjectsSpec
-    devices: dict[str, DeviceBinding] = Field(default_factory=dict)
+    devices: dict[str, DeviceBinding] = Field(default_factory=dict, max_length=MAX_ITEMS)
     safety: SafetySpec = Field(default_factory=SafetySpec)
     schedule: ScheduleSpec = Field(default_factory=ScheduleSpec)
+    lsl: LslSpec = Field(default_factory=LslSpec)
 
 
 @dataclass(frozen=True)
@@ -221,8 +282,13 @@ class LoadedSession:
 
 
 def _resolve_protocol(ref: str, session_path: Path) -> Path:
+    """``session.protocol``: ``library:<name>`` (only inside the protocol library), or a path
+    relative to the session script."""
     if ref.startswith("library:"):
-        return Path(__file__).resolve().parent.parent / "protocols" / "library" / f"{ref[8:]}.toml"
+        try:
+            return library_protocol_path(ref[len("library:"):])
+        except ProtocolError as exc:
+            raise ProtocolError(exc.detail, session_path) from None
     p = Path(ref)
     return p if p.is_absolute() else (session_path.parent / p)
 
@@ -262,6 +328,7 @@ def load_session(path: str | Path) -> LoadedSession:
     for role, binding in model.devices.items():
         _check_binding(role, roles[role].kind, binding, path)
     protocol = _apply_schedule(protocol, model.schedule, path)
+    _check_plan_size(protocol.model, model, path)
     all_sim = all(b.driver == "simulated" for b in model.devices.values())
     if all_sim and not model.subjects.simulated:
         raise ProtocolError(
@@ -276,6 +343,25 @@ def load_session(path: str | Path) -> LoadedSession:
                 "or set subjects.simulated = true", path)
     _check_simulated_roles(protocol.model, model.devices, path)
     return LoadedSession(model, text, hashlib.sha256(text.encode()).hexdigest(), str(path), protocol)
+
+
+def _check_plan_size(protocol: Any, script: SessionScript, path: Path) -> None:
+    """The session's plan (every subject, the schedule applied) is within
+    :data:`~handlab.protocols.bounds.MAX_PLAN_ENTRIES`, counted without expanding it. The
+    protocol alone was checked when it was loaded, so a block too large here was made so by
+    ``[schedule]``, which the message names."""
+    schedule = script.schedule
+
+    def block_key(i: int) -> str:
+        block = protocol.blocks[i].id
+        for key in ("repetitions", "rest_after_s"):
+            if block in getattr(schedule, key):
+                return f"schedule.{key}.{block}"
+        return "schedule"
+
+    for problem in plan_problems(protocol, len(script.subjects.ids), block_key=block_key,
+                                 blocks_key="schedule"):
+        raise ProtocolError(problem, path)
 
 
 def _check_simulated_roles(protocol: Any, devices: dict[str, Any], path: Path) -> None:
@@ -355,6 +441,8 @@ def _check_binding(role: str, kind: str, binding: Any, path: Path) -> None:
     if binding.safe is not None and kind not in ("hand", "prosthetic-hand", "gripper"):
         raise ProtocolError(f"devices.{role}.safe: only hands and grippers have a choice of safe "
                             f"state; '{role}' is a '{kind}' role", path)
+    if not binding.limits:       # the defaults of a limits class are valid by construction
+        return
     try:
         role_limits(kind, dict(binding.limits), role)
     except ProtocolError as exc:

@@ -10,6 +10,7 @@ import argparse
 import json
 import logging
 import math
+import sqlite3
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -92,6 +93,16 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--out", type=Path, required=True)
     e.add_argument("--overwrite", action="store_true", help="replace an earlier export in --out")
 
+    ver = sub.add_parser("verify", help="check a store: SQLite's integrity check and the "
+                         "checksum of every stored row; exit 1 when anything is damaged")
+    ver.add_argument("store", type=Path)
+
+    bk = sub.add_parser("backup", help="copy a store safely (also while a session runs) and "
+                        "verify the copy")
+    bk.add_argument("store", type=Path)
+    bk.add_argument("dest", type=Path, help="the copy's file (or an existing folder)")
+    bk.add_argument("--overwrite", action="store_true", help="replace an existing DEST")
+
     s = sub.add_parser("stats", help="statistics on any tidy table")
     ssub = s.add_subparsers(dest="stats_command", required=True, metavar="TEST")
     a = ssub.add_parser("anova", help="one- or two-way repeated-measures ANOVA with sphericity")
@@ -118,7 +129,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     dv = sub.add_parser("devices", help="find the devices attached to this computer")
     dvsub = dv.add_subparsers(dest="devices_command", required=True, metavar="ACTION")
-    sc = dvsub.add_parser("scan", help="Myo armbands in Bluetooth range and serial ports")
+    sc = dvsub.add_parser("scan", help="Myo armbands in Bluetooth range, serial ports and LSL "
+                                              "streams")
     sc.add_argument("--timeout", type=_seconds, default=5.0, help="BLE scan time (s)")
     sc.add_argument("--json", action="store_true")
     ck = dvsub.add_parser("check", help="open every device a session script binds, stream a "
@@ -130,7 +142,55 @@ def build_parser() -> argparse.ArgumentParser:
     b = sub.add_parser("bench", help="time the real-time path of a session on simulated input")
     b.add_argument("session", type=Path)
     b.add_argument("--json", action="store_true")
+
+    pw = sub.add_parser("power", help="power of a protocol's analyses: by simulating a "
+                        "population (SESSION.toml) or from a pilot store (STORE.sqlite --pilot)")
+    pw.add_argument("source", type=Path, help="a dry-run session script, or with --pilot a store")
+    pw.add_argument("--pilot", action="store_true",
+                    help="analytic power from the effects observed in the store")
+    pw.add_argument("--population", type=_count, metavar="N",
+                    help="simulated subjects in the population (with a session script)")
+    pw.add_argument("--population-dir", type=Path, metavar="DIR",
+                    help="where the population is kept (default: <--out>.population)")
+    pw.add_argument("--n", type=_sizes, default=[4, 6, 8, 12], metavar="N,N,...",
+                    help="cohort sizes (default 4,6,8,12)")
+    pw.add_argument("--draws", type=_count, default=1000, help="cohorts drawn per size")
+    engine = pw.add_mutually_exclusive_group()
+    engine.add_argument("--workers", type=_count, metavar="K",
+                        help="local worker processes (default: one per core)")
+    engine.add_argument("--scheduler", metavar="tcp://HOST:PORT",
+                        help="run the population on this Dask distributed scheduler")
+    pw.add_argument("--seed", type=_seed, help="replace the session script's seed")
+    pw.add_argument("--out", type=Path, required=True)
+    pw.add_argument("--json", action="store_true",
+                    help="print the power table as a JSON list on stdout")
     return p
+
+
+def _count(text: str) -> int:
+    """A count option: a whole number >= 1."""
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 1; got {text!r}")
+    return value
+
+
+def _sizes(text: str) -> list[int]:
+    """``--n``: comma-separated cohort sizes, each a whole number >= 2."""
+    out = []
+    for part in text.split(","):
+        try:
+            value = int(part)
+        except ValueError:
+            value = 0
+        if value < 2:
+            raise argparse.ArgumentTypeError(f"expected comma-separated whole numbers >= 2 "
+                                             f"such as 4,6,8,12; got {text!r}")
+        out.append(value)
+    return out
 
 
 def _check_analysis(loaded: LoadedProtocol) -> None:
@@ -146,17 +206,18 @@ def _check_analysis(loaded: LoadedProtocol) -> None:
 
 def _cmd_validate(args: argparse.Namespace) -> int:
     from handlab.protocols.loader import parse_protocol, read_toml
-    from handlab.protocols.plan import expand_plan
-    from handlab.sessions.schema import load_session
+    from handlab.protocols.plan import plan_size
 
+    # the plan is counted, not expanded: loading checked it is within the bounds
     data, text = read_toml(args.file)
     if "session" in data:
+        from handlab.sessions.schema import load_session
+
         s = load_session(args.file)
         _check_analysis(s.protocol)
-        plan = expand_plan(s.protocol.model, list(s.model.subjects.ids), s.model.session.seed)
         n, planned = len(s.model.subjects.ids), s.protocol.model.protocol.subjects_planned
         print(f"ok: session '{s.model.session.id}' runs protocol '{s.protocol.model.protocol.id}' "
-              f"for {n} subjects: {len(plan)} plan entries; roles bound: "
+              f"for {n} subjects: {plan_size(s.protocol.model, n)} plan entries; roles bound: "
               + ", ".join(f"{r}={b.driver}" for r, b in s.model.devices.items()))
         if planned is not None and planned != n:
             print(f"   the protocol plans {planned} subject{'s' if planned != 1 else ''}; this "
@@ -170,7 +231,7 @@ def _cmd_validate(args: argparse.Namespace) -> int:
     else:
         p = parse_protocol(data, text, args.file)
         _check_analysis(p)
-        n = len(expand_plan(p.model, ["S1"], 0))
+        n = plan_size(p.model)
         print(f"ok: protocol '{p.model.protocol.id}' ({len(p.model.blocks)} blocks, {n} plan "
               f"entries per subject, roles: {', '.join(p.model.roles)})")
     return 0
@@ -303,6 +364,13 @@ def _cmd_devices(args: argparse.Namespace) -> int:
         print("serial ports: none found")
     for p in res["serial_ports"]:
         print(f"serial port {p['port']}: {p['description']} [{p['hwid']}]")
+    if res.get("lsl", "ok") != "ok":
+        print(f"LSL: {res['lsl']}")
+    elif not res.get("lsl_streams"):
+        print("LSL streams: none found")
+    for s in res.get("lsl_streams", []):
+        print(f"LSL stream {s['name']!r} (type {s['type']!r}, source_id {s['source_id']!r}): "
+              f"{s['channels']} channels at {s['rate_hz']:g} Hz, {s['format']} [{s['hostname']}]")
     return 0
 
 
@@ -351,9 +419,113 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_verify(args: argparse.Namespace) -> int:
+    from handlab.sessions.store import StoreReader
+
+    with StoreReader(args.store) as reader:
+        report = reader.verify()
+    for line in report.lines():
+        print(line)
+    return 0 if report.ok else 1
+
+
+def _cmd_backup(args: argparse.Namespace) -> int:
+    from handlab.sessions.backup import backup_store
+
+    res = backup_store(args.store, args.dest, overwrite=args.overwrite)
+    print(f"backup: {res.path} (schema {res.schema_version}, {res.sessions} session(s), "
+          f"{res.attempts} attempts, {res.size_bytes / 1e6:.1f} MB), verified: ok")
+    return 0
+
+
 _COMMANDS = {"validate": _cmd_validate, "run": _cmd_run, "report": _cmd_report,
              "export": _cmd_export, "stats": _cmd_stats, "bench": _cmd_bench,
-             "datasets": _cmd_datasets, "devices": _cmd_devices}
+             "datasets": _cmd_datasets, "devices": _cmd_devices, "verify": _cmd_verify,
+             "backup": _cmd_backup}
+
+def _cmd_power(args: argparse.Namespace) -> int:
+    from handlab.protocols.errors import ProtocolError
+
+    _folder("--out", args.out)
+    is_store = args.source.suffix in (".sqlite", ".db")
+    if args.pilot != is_store:
+        raise ProtocolError(
+            f"power {args.source}: " + ("--pilot reads a store (.sqlite); give a finished "
+                                        "study's store" if args.pilot else
+                                        "a store is read with --pilot; to simulate, give a "
+                                        "dry-run session script and --population N"))
+    table, records = _power_pilot(args) if args.pilot else _power_simulated(args)
+    if args.json:
+        print(json.dumps(records, indent=1))
+    else:
+        print(f"power: {args.out / 'power.html'} ({len(records)} rows)")
+    return 0
+
+
+def _power_simulated(args: argparse.Namespace) -> tuple[object, list[dict]]:
+    import time
+
+    from handlab.analysis.power import population_trials, simulated_power, write_subject_rows
+    from handlab.analysis.power_report import write_power_report
+    from handlab.analysis.power_tests import subject_tests
+    from handlab.protocols.errors import ProtocolError
+    from handlab.sessions.population import simulate_population
+
+    if args.population is None:
+        raise ProtocolError("power: --population N is needed with a session script (the number "
+                            "of simulated subjects to draw cohorts from)")
+    pop_dir = args.population_dir or args.out.with_name(args.out.name + ".population")
+    say = (lambda m: print(m, file=sys.stderr, flush=True))
+    t0 = time.monotonic()
+    pop = simulate_population(args.source, pop_dir, args.population, seed=args.seed,
+                              workers=args.workers, scheduler=args.scheduler,
+                              after=write_subject_rows, progress=say)
+    wall_s = time.monotonic() - t0
+    say(f"population {pop_dir}: {len(pop.simulated)} subjects simulated, {len(pop.reused)} "
+        f"reused, {len(pop.lost)} lost and re-run, on {pop.engine}, in {wall_s:.1f} s")
+    trials, subjects, protocol = population_trials(pop_dir, args.population)
+    tests, without = subject_tests(protocol, trials, subjects)
+    seed = pop.identity["seed"]
+    table = simulated_power(tests, args.n, args.draws, seed)
+    notes = [f"Population: {args.population} subjects, seed {seed}, protocol "
+             f"{pop.identity['protocol_id']}.", *[
+                 f"Report section {s!r} decides nothing across subjects: no power for it."
+                 for s in without]]
+    write_power_report(args.out, title=f"handlab power: {pop.identity['protocol_id']}",
+                       simulated=table, facts={"draws": args.draws, "population":
+                                               args.population, "alpha": tests[0].alpha},
+                       notes=notes, overwrite=True)
+    records = [{"analysis": r.analysis, "effect": r.effect, "n": int(r.n),
+                "power": float(r.power), "ci_low": float(r.ci_low),
+                "ci_high": float(r.ci_high), "draws": int(r.draws)}
+               for r in table.itertuples(index=False)]
+    return table, records
+
+
+def _power_pilot(args: argparse.Namespace) -> tuple[object, list[dict]]:
+    from handlab.analysis.power import pilot_power, store_tests
+    from handlab.analysis.power_report import write_power_report
+
+    tests, without, protocol = store_tests(args.source)
+    table = pilot_power(tests, args.n)
+    notes = [f"Report section {s!r} decides nothing across subjects: no power for it."
+             for s in without] + [f"Left out: {s}." for s in table.attrs.get("skipped", [])]
+    pid = protocol.get("protocol", {}).get("id", "study")
+    write_power_report(args.out, title=f"handlab power (pilot): {pid}", pilot=table,
+                       facts={"pilot_n": int(table["pilot_n"].max())}, notes=notes,
+                       overwrite=True)
+
+    def num(x: float) -> float | None:
+        return float(x) if math.isfinite(float(x)) else None
+
+    records = [{"analysis": r.analysis, "effect": r.effect, "n": int(r.n),
+                "power": num(r.power_ncf), "power_pingouin": num(r.power_pingouin),
+                "ci_low": None, "ci_high": None, "draws": None}
+               for r in table.itertuples(index=False)]
+    return table, records
+
+
+_COMMANDS["power"] = _cmd_power
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -378,6 +550,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 130
     except (StoreError, DeviceError) as exc:
         print(f"handlab: error: {exc}", file=sys.stderr)
+        return 1
+    except sqlite3.Error as exc:   # a store read outside the store's own checks
+        print(f"handlab: error: the store could not be read or written ({exc}); check it with "
+              "handlab verify STORE", file=sys.stderr)
         return 1
     except (HandlabError, ValueError) as exc:  # analysis, statistics, models: bad input
         print(f"handlab: error: {exc}", file=sys.stderr)
