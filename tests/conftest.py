@@ -17,6 +17,12 @@ import pytest
 from handlab.protocols import LIBRARY_DIR
 from handlab.sessions import EXAMPLES_DIR
 
+from .fakes.lsl_config import configure
+
+# liblsl reads its configuration once per process, at first use: every test (the device scan's
+# included) runs with the loopback-only configuration
+configure()
+
 _TESTS = Path(__file__).resolve().parent
 _ROOT = _TESTS.parent
 

@@ -20,42 +20,11 @@ made is between loopback addresses and that nothing listens on IPv6.
 from __future__ import annotations
 
 import os
-import tempfile
 from pathlib import Path
 
 import pytest
 
-CONFIG = """\
-[ports]
-IPv6 = disable
-[multicast]
-ResolveScope = machine
-ListenAddress = 127.0.0.1
-AddressesOverride = {{127.0.0.1}}
-Interfaces = {{127.0.0.1}}
-TTLOverride = 0
-[lab]
-KnownPeers = {{127.0.0.1}}
-SessionID = {session}
-[tuning]
-WatchdogCheckInterval = 0.5
-WatchdogTimeThreshold = 1.0
-[log]
-level = -3
-"""
-
-
-def configure() -> Path:
-    """Write the loopback ``lsl_api.cfg`` (once per process) and set ``LSLAPICFG``."""
-    existing = os.environ.get("LSLAPICFG")
-    if existing and Path(existing).name == "lsl_api.cfg" and "handlab-lsl-" in existing:
-        return Path(existing)
-    folder = Path(tempfile.mkdtemp(prefix=f"handlab-lsl-{os.getpid()}-"))
-    path = folder / "lsl_api.cfg"
-    path.write_text(CONFIG.format(session=f"handlab-test-{os.getpid()}"))
-    os.environ["LSLAPICFG"] = str(path)
-    return path
-
+from ..fakes.lsl_config import CONFIG, configure  # noqa: F401  (re-exported)
 
 CONFIG_PATH = configure()
 pylsl = pytest.importorskip("pylsl")
