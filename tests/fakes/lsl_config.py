@@ -47,7 +47,10 @@ level = -3
 def configure() -> Path:
     """Write the loopback ``lsl_api.cfg`` (once per process) and set ``LSLAPICFG``."""
     existing = os.environ.get("LSLAPICFG")
-    if existing and Path(existing).name == "lsl_api.cfg" and "handlab-lsl-" in existing:
+    # this process's own file: a test worker started by another test process (pytest -n)
+    # inherits its LSLAPICFG but gets a configuration, and a SessionID, of its own
+    if existing and Path(existing).name == "lsl_api.cfg" and \
+            f"handlab-lsl-{os.getpid()}-" in existing:
         return Path(existing)
     folder = Path(tempfile.mkdtemp(prefix=f"handlab-lsl-{os.getpid()}-"))
     path = folder / "lsl_api.cfg"
