@@ -205,6 +205,21 @@ class Device(ABC):
         e.g. whole milliseconds for an on-time in seconds with a 0.001 s step)."""
         return self.wire_steps[name].count(value, getattr(self._limits, name), low)
 
+    def _command_vector(self, values: Any, count: int, wrong_count: Callable[[int], str],
+                        not_numbers: Callable[[str], str]) -> list[float]:
+        """``values`` as ``count`` floats (:func:`~handlab.devices.commands.command_vector`);
+        otherwise the role's rest output is sent (``self._rest``) and a DeviceValueError
+        (``wrong_count(n)`` for ``n`` values) or a DeviceTypeError/DeviceValueError
+        (``not_numbers(shown values)``) is raised, each prefixed with the role."""
+        try:
+            return command_vector(values, count)
+        except WrongCount as bad:
+            self._make_safe(self._rest)
+            raise DeviceValueError(f"{self.role}: {wrong_count(bad.count)}") from None
+        except Uninterpretable as bad:
+            self._make_safe(self._rest)
+            raise bad.error(f"{self.role}: {not_numbers(shown(values))}") from None
+
     def _make_safe(self, action: Callable[..., Any], *args: Any) -> None:
         """Send the safe output that precedes refusing a command (``action(*args)``). If that
         fails (a link that is down), say so in the log: the refusal is still raised, and the
@@ -304,16 +319,11 @@ class HandActuator(Device):
             Not one number per joint (see :mod:`handlab.devices.commands`); every joint is
             stopped first.
         """
-        try:
-            req = command_vector(qdot_rad_s, self.n_joints)
-        except WrongCount as bad:
-            self._make_safe(self._rest)
-            raise DeviceValueError(f"{self.role}: joint velocity command has {bad.count} "
-                                   f"values; expected {self.n_joints} (one per joint)") from None
-        except Uninterpretable as bad:
-            self._make_safe(self._rest)
-            raise bad.error(f"{self.role}: joint velocity command {shown(qdot_rad_s)} is not a "
-                            "sequence of numbers") from None
+        req = self._command_vector(
+            qdot_rad_s, self.n_joints,
+            lambda n: f"joint velocity command has {n} values; expected {self.n_joints} (one "
+                      "per joint)",
+            lambda text: f"joint velocity command {text} is not a sequence of numbers")
         safe = self.limits.clip_velocity(req)
         if self.wire_steps:
             v = self.limits.max_joint_velocity_rad_s
@@ -378,16 +388,10 @@ class GloveActuator(Device):
         DeviceError
             Not one number per finger; every finger is set to 0 N first.
         """
-        try:
-            req = command_vector(forces_n, len(self.fingers))
-        except WrongCount as bad:
-            self._make_safe(self._rest)
-            raise DeviceValueError(f"{self.role}: {bad.count} finger forces for fingers "
-                                   f"{self.fingers}; expected one each") from None
-        except Uninterpretable as bad:
-            self._make_safe(self._rest)
-            raise bad.error(f"{self.role}: finger forces {shown(forces_n)} are not "
-                            "numbers") from None
+        req = self._command_vector(
+            forces_n, len(self.fingers),
+            lambda n: f"{n} finger forces for fingers {self.fingers}; expected one each",
+            lambda text: f"finger forces {text} are not numbers")
         safe = self.limits.clip_forces(req)
         if self.wire_steps:
             safe = [self._wire("max_finger_force_n", f) for f in safe]
@@ -837,16 +841,10 @@ class ProstheticHand(Device):
         DeviceError
             Not one number per motor; the closing force is taken off every motor first.
         """
-        try:
-            req = command_vector(torques_nm, len(self.motors))
-        except WrongCount as bad:
-            self._make_safe(self._rest)
-            raise DeviceValueError(f"{self.role}: {bad.count} closing forces for motors "
-                                   f"{self.motors}; expected one each") from None
-        except Uninterpretable as bad:
-            self._make_safe(self._rest)
-            raise bad.error(f"{self.role}: closing forces {shown(torques_nm)} are not "
-                            "numbers") from None
+        req = self._command_vector(
+            torques_nm, len(self.motors),
+            lambda n: f"{n} closing forces for motors {self.motors}; expected one each",
+            lambda text: f"closing forces {text} are not numbers")
         safe = self.limits.clip_torques(req)
         if self.wire_steps:
             safe = [self._wire("max_torque_nm", t) for t in safe]

@@ -1,20 +1,9 @@
 """liblsl kept on this machine for the test suite, and a check that it stays there.
 
-:func:`configure` writes an ``lsl_api.cfg`` and points ``LSLAPICFG`` at it; every LSL test
-module calls it before pylsl is imported (liblsl reads its configuration once per process, at
-first use). The settings are liblsl's documented keys (``api_config.cpp``):
-
-- ``[ports] IPv6 = disable``: IPv4 only;
-- ``[multicast] ResolveScope = machine``, ``ListenAddress = 127.0.0.1``, ``AddressesOverride =
-  {127.0.0.1}``, ``Interfaces = {127.0.0.1}``, ``TTLOverride = 0``: stream discovery is sent
-  to and answered on the loopback address only;
-- ``[lab] KnownPeers = {127.0.0.1}`` and a ``SessionID`` of this test process: no stream of
-  another program (or another test run) on the machine is seen, and none of ours by it;
-- short ``[tuning]`` watchdog times, so that a lost outlet is noticed within a second.
-
-liblsl has no setting for the address of an outlet's TCP data server (it listens on every
-IPv4 interface), so :func:`lsl_sockets` lets a test assert that every connection this process
-made is between loopback addresses and that nothing listens on IPv6.
+The loopback-only configuration is :mod:`tests.fakes.lsl_config` (set by tests/conftest.py
+before pylsl is imported). liblsl has no setting for the address of an outlet's TCP data server
+(it listens on every IPv4 interface), so :func:`lsl_sockets` lets a test assert that every
+connection this process made is between loopback addresses and that nothing listens on IPv6.
 """
 
 from __future__ import annotations
