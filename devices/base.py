@@ -633,16 +633,16 @@ class _BadGrade(Exception):
     """Raised by :func:`check_int` inside :func:`_grade_number` (reworded there)."""
 
 
-def _grades(role: str, grades: object, labels: list[str], what: str) -> list[object]:
-    """The grades of a ``set_grades`` call, one per channel or motor (each still to be
-    checked with :func:`_grade_number`), or :class:`DeviceError`."""
+def _grades(role: str, grades: object, labels: list[str], what: str, n: int) -> list[int]:
+    """The grades of a ``set_grades`` call, one per channel or motor, each an integer from 0 to
+    ``n`` (:func:`_grade_number`), or :class:`DeviceError`."""
     if isinstance(grades, (str, bytes)) or not isinstance(grades, (Sequence, np.ndarray)):
         raise DeviceTypeError(f"{role}: grades {shown(grades)} are not a sequence of "
                               f"integers, one per {what}")
     if len(grades) != len(labels):
         raise DeviceValueError(f"{role}: {len(grades)} grades {shown(list(grades))} for {what}s "
                                f"{labels}; expected one each")
-    return list(grades)
+    return [_grade_number(role, g, n) for g in grades]
 
 
 def _amplitude(role: str, name: str, value: object) -> float:
@@ -766,8 +766,7 @@ class ElectrotactileStimulator(Device):
         """One grade per channel (0: off), in channel order; return what was sent. If any
         grade is bad, every channel is switched off and :class:`DeviceError` raised."""
         try:
-            checked = _grades(self.role, grades, self.channels, "channel")
-            checked = [_grade_number(self.role, g, len(self.grades)) for g in checked]
+            checked = _grades(self.role, grades, self.channels, "channel", len(self.grades))
         except DeviceError:
             self._make_safe(self.off)
             raise
@@ -950,8 +949,7 @@ class VibrationMotorArray(Device):
         """One grade per motor (0: off), in motor order; return the frequencies sent. If any
         grade is bad, every motor is switched off and :class:`DeviceError` raised."""
         try:
-            checked = _grades(self.role, grades, self.motors, "motor")
-            checked = [_grade_number(self.role, g, len(self.grades)) for g in checked]
+            checked = _grades(self.role, grades, self.motors, "motor", len(self.grades))
         except DeviceError:
             self._make_safe(self.off)
             raise
