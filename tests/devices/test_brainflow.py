@@ -21,6 +21,8 @@ from handlab.devices.errors import DeviceValueError  # noqa: E402
 from handlab.sessions.rig import SessionRig  # noqa: E402
 from handlab.sessions.schema import load_session  # noqa: E402
 
+from ..fakes.protocols import recording_protocol  # noqa: E402
+
 SYNTHETIC = board_shim.BoardIds.SYNTHETIC_BOARD.value
 
 
@@ -122,16 +124,7 @@ def test_emg_channels_are_selected_by_the_board_names() -> None:
     assert emg._rows == [3, 1]
 
 
-PROTOCOL = """
-[protocol]
-id = "board-recording"
-title = "Prompted recording from a BrainFlow board"
-version = "1"
-control_rate_hz = 50
-
-[simulation]
-world = "armband"
-
+PROTOCOL = recording_protocol("board-recording", "Prompted recording from a BrainFlow board", """
 [roles.emg]
 kind = "emg"
 channels = 2
@@ -141,27 +134,7 @@ rate_hz = 250
 kind = "imu"
 rate_hz = 250
 channels = ["ax", "ay", "az"]
-
-[roles.screen]
-kind = "display"
-
-[signal.emg]
-steps = [{ kind = "mav", window_samples = 40 }]
-
-[decoders.nmf]
-kind = "supervised-nmf"
-
-[[blocks]]
-id = "recording"
-repetitions = 1
-[[blocks.trials]]
-kind = "screen-guided-calibration"
-repetitions = 1
-ramp_s = 0.25
-hold_s = 0.5
-rest_s = 0.25
-fit = false
-"""
+""")
 
 
 def test_a_session_script_binds_emg_and_imu_to_one_board(tmp_path: Path) -> None:

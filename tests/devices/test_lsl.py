@@ -24,6 +24,8 @@ from handlab.protocols.errors import ProtocolError  # noqa: E402
 from handlab.sessions.rig import SessionRig  # noqa: E402
 from handlab.sessions.schema import load_session  # noqa: E402
 
+from ..fakes.protocols import recording_protocol  # noqa: E402
+
 _COUNTER = iter(range(10**6))
 
 
@@ -284,41 +286,12 @@ def test_imu_role_reads_its_channels_from_a_wider_stream() -> None:
     assert np.array_equal(data[:, 2], 1000 * k + 3)
 
 
-PROTOCOL = """
-[protocol]
-id = "lsl-recording"
-title = "Prompted recording from an LSL amplifier"
-version = "1"
-control_rate_hz = 50
-
-[simulation]
-world = "armband"
-
+PROTOCOL = recording_protocol("lsl-recording", "Prompted recording from an LSL amplifier", """
 [roles.emg]
 kind = "emg"
 channels = 2
 rate_hz = 1000
-
-[roles.screen]
-kind = "display"
-
-[signal.emg]
-steps = [{ kind = "mav", window_samples = 40 }]
-
-[decoders.nmf]
-kind = "supervised-nmf"
-
-[[blocks]]
-id = "recording"
-repetitions = 1
-[[blocks.trials]]
-kind = "screen-guided-calibration"
-repetitions = 1
-ramp_s = 0.25
-hold_s = 0.5
-rest_s = 0.25
-fit = false
-"""
+""")
 
 
 def _session(folder: Path, emg: str) -> Path:

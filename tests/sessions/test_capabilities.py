@@ -12,44 +12,18 @@ from handlab.devices.lsl import LSL_CAPABILITY, LslEmg, LslImu, LslSmartGlove
 from handlab.sessions.capabilities import FROM_DEVICE, capability_of, capability_problems
 from handlab.sessions.schema import load_session
 
-PROTOCOL = """
-[protocol]
-id = "capability-check"
-title = "A recording"
-version = "1"
-control_rate_hz = 50
+from ..fakes.protocols import recording_protocol
 
-[simulation]
-world = "armband"
-
+ROLES = """
 [roles.emg]
 kind = "emg"
 {emg}
-
-[roles.screen]
-kind = "display"
-
-[signal.emg]
-steps = [{{ kind = "mav", window_samples = 40 }}]
-
-[decoders.nmf]
-kind = "supervised-nmf"
-
-[[blocks]]
-id = "recording"
-repetitions = 1
-[[blocks.trials]]
-kind = "screen-guided-calibration"
-repetitions = 1
-ramp_s = 0.25
-hold_s = 0.5
-rest_s = 0.25
-fit = false
 """
 
 
 def _loaded(folder: Path, emg_role: str, binding: str):
-    (folder / "protocol.toml").write_text(PROTOCOL.format(emg=emg_role))
+    (folder / "protocol.toml").write_text(recording_protocol("capability-check", "A recording",
+                                                         ROLES.format(emg=emg_role)))
     path = folder / "session.toml"
     path.write_text(textwrap.dedent(f"""\
         [session]
