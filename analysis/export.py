@@ -4,8 +4,18 @@ Layout written under ``out_dir`` (``.tsv`` instead of ``.csv`` with ``sep="\\t"`
 
     trials.csv       analysis.store_io.trials_table: one row per result row of a completed trial
     attempts.csv     analysis.store_io.attempts_table: every attempt, any status
+    events.csv       every stored event: session, subject, plan_index, attempt, t_s, kind,
+                     text, data (JSON)
+    sessions/<session>/session.toml, protocol.toml
+                     the exact session script and protocol texts the session ran
+    sessions/<session>/session.json
+                     seed, status, hashes, software versions and what the devices reported
     streams/<session>/<subject>/<plan_index:03d>-<attempt>-<kind>-<stream>.csv.gz
                      one file per stream of every attempt: header ``t_s`` + channel names
+    streams/<session>/<subject>/<plan_index:03d>-<attempt>-<kind>-<stream>.json
+                     its sidecar: stream, rate_hz (null when irregular), stored units, and per
+                     channel the physical unit and the factor from a stored value to it (from
+                     the protocol's ``recording`` metadata), n_samples, t0_s, attempt status
 
 The files are a pure function of the store content: the same store gives byte-identical files
 (gzip header with ``mtime=0`` and no file name, ``\\n`` line ends, no wall-clock time).
@@ -26,6 +36,7 @@ from __future__ import annotations
 import csv
 import gzip
 import io
+import json
 import logging
 import re
 from pathlib import Path
@@ -51,7 +62,7 @@ _SEPARATORS = {",": "csv", "\t": "tsv"}
 
 
 def export_csv(store_path: str | Path, out_dir: str | Path, *, sep: str = ",",
-               overwrite: bool = False) -> list[Path]:
+               overwrite: bool = False, progress: bool = False) -> list[Path]:
     """Write the tidy tables and every raw stream of a store as CSV (or TSV) files.
 
     Parameters
@@ -69,6 +80,9 @@ def export_csv(store_path: str | Path, out_dir: str | Path, *, sep: str = ",",
         temporary folder beside ``out_dir`` and renamed into place when complete, with a
         manifest of its files (:mod:`handlab.analysis.outputs`): a killed export leaves no folder
         that looks finished.
+    progress : bool, default False
+        Show progress on standard error (a bar on a terminal, a line every few seconds
+        otherwise) when the work takes more than a second.
 
     Returns
     -------
@@ -93,13 +107,17 @@ def export_csv(store_path: str | Path, out_dir: str | Path, *, sep: str = ",",
     with StoreReader(store_path) as reader, \
             atomic_output(target, kind="export", overwrite=overwrite,
                           option="overwrite=True (handlab export --overwrite)") as out:
-        written = _export(reader, out, sep, ext)
+        written = _export(reader, out, sep, ext, progress)
     logger.info("exported %d files from %s to %s", len(written), store_path, target)
     return [target / p.relative_to(out) for p in written]
 
 
-def _export(reader: StoreReader, out: Path, sep: str, ext: str) -> list[Path]:
-    """Write the tables and streams of the store into the (new, empty) folder ``out``."""
+def _export(reader: StoreReader, out: Path, sep: str, ext: str,
+            progress: bool = False) -> list[Path]:
+    """Write the tables and streams of the store into the (new, empty) folder ``out``; with
+    ``progress``, report on standard error when it takes more than a second."""
+    from handlab.sessions.progress import StepProgress
+
     reader.verify(hold=True).raise_if_damaged("nothing was exported")   # one checked state
     written: list[Path] = []
     trials_path = out / f"trials.{ext}"
@@ -110,7 +128,18 @@ def _export(reader: StoreReader, out: Path, sep: str, ext: str) -> list[Path]:
     attempts_path = out / f"attempts.{ext}"
     _write_table(attempts, attempts_path, sep)
     written.append(attempts_path)
-    for att in reader.attempts():
+    sessions = reader.sessions()
+    written.append(_write_events(reader, sessions, out / f"events.{ext}", sep))
+    stored = {}
+    for row in sessions:
+        written += _write_session_texts(reader, row, out / "sessions" / _safe("session",
+                                                                            row["name"]))
+        stored[row["name"]] = _stored_session(row)
+    attempts_list = reader.attempts()
+    steps = StepProgress("export", len(attempts_list), live=None if progress else False,
+                         after_s=1.0 if progress else float("inf"))
+    for att in attempts_list:
+        steps.advance(item=f"{att['subject']} #{att['plan_index']}")
         folder = out / "streams" / _safe("session", att["session"]) / _safe(
             "subject", att["subject"])
         for stream in reader.iter_streams(att["id"]):
@@ -120,7 +149,95 @@ def _export(reader: StoreReader, out: Path, sep: str, ext: str) -> list[Path]:
             path.parent.mkdir(parents=True, exist_ok=True)
             _write_stream(stream, path, sep)
             written.append(path)
+            side = path.with_name(name[:-len(f".{ext}.gz")] + ".json")
+            side.write_bytes(_dumps(_stream_sidecar(stream, att, stored[att["session"]])))
+            written.append(side)
+    steps.close()
     return written
+
+
+def _dumps(data: object) -> bytes:
+    return (json.dumps(data, indent=2, sort_keys=False, default=str) + "\n").encode("utf-8")
+
+
+def _stored_session(row: dict) -> object:
+    """The session's protocol and script parsed again (None when they no longer validate:
+    the sidecars then give the stored units only, and say so)."""
+    from handlab.analysis.bids.study import read_session
+
+    try:
+        return read_session(row)
+    except AnalysisError as exc:
+        logger.warning("%s; stream sidecars give stored units only", exc)
+        return None
+
+
+def _stream_sidecar(stream: StreamData, att: dict, ses: object) -> dict:
+    """Units, rate and provenance of one exported stream file."""
+    channels = None
+    note = ""
+    if ses is not None:
+        try:
+            if stream.name in ses.emg_roles():
+                channels = ses.emg_channels(stream.name, stream.channels, stream.units)
+            else:
+                channels = ses.sensor_channels(stream.name, stream.channels, stream.units)
+        except AnalysisError as exc:
+            note = str(exc)
+    else:
+        note = "the stored protocol no longer validates; physical units unknown"
+    out = {"stream": stream.name, "session": att["session"], "subject": att["subject"],
+           "plan_index": att["plan_index"], "attempt": att["attempt"], "kind": att["kind"],
+           "status": att["status"], "rate_hz": stream.rate_hz,
+           "regular": stream.rate_hz is not None, "stored_units": stream.units,
+           "n_samples": int(len(stream.t_s)),
+           "t0_s": float(stream.t_s[0]) if len(stream.t_s) else None,
+           "columns": [{"name": "t_s", "units": "s",
+                        "description": "session clock time of the sample"}]}
+    for i, label in enumerate(stream.channels):
+        ch = channels[i] if channels is not None else None
+        out["columns"].append({
+            "name": label, "stored_units": stream.units,
+            "units": ch.units if ch is not None else None,
+            "scale_to_units": ch.scale if ch is not None else None,
+            "type": ch.type if ch is not None else None,
+            "description": ch.description if ch is not None else note})
+    if note:
+        out["note"] = note
+    return out
+
+
+def _write_events(reader: StoreReader, sessions: list[dict], path: Path, sep: str) -> Path:
+    """Every stored event with the attempt it belongs to (empty fields outside a trial)."""
+    names = {r["id"]: r["name"] for r in sessions}
+    attempts = {a["id"]: a for a in reader.attempts()}
+    rows = []
+    for e in reader.events():
+        a = attempts.get(e["attempt_id"])
+        rows.append({"session": names.get(e["session_id"]), "subject": a["subject"] if a else None,
+                     "plan_index": a["plan_index"] if a else None,
+                     "attempt": a["attempt"] if a else None, "t_s": e["t_s"], "kind": e["kind"],
+                     "text": e["text"],
+                     "data": None if e["data"] is None else json.dumps(e["data"], sort_keys=True)})
+    df = pd.DataFrame(rows, columns=["session", "subject", "plan_index", "attempt", "t_s", "kind",
+                                     "text", "data"])
+    df["plan_index"] = df["plan_index"].astype("Int64")
+    df["attempt"] = df["attempt"].astype("Int64")
+    _write_table(df, path, sep)
+    return path
+
+
+def _write_session_texts(reader: StoreReader, row: dict, folder: Path) -> list[Path]:
+    folder.mkdir(parents=True, exist_ok=True)
+    files = [folder / "session.toml", folder / "protocol.toml", folder / "session.json"]
+    files[0].write_bytes(row["session_text"].encode("utf-8"))
+    files[1].write_bytes(row["protocol_text"].encode("utf-8"))
+    opened = next((e["data"] for e in reader.events() if e["session_id"] == row["id"]
+                   and e["attempt_id"] is None and e["kind"] == "devices-opened"), None)
+    files[2].write_bytes(_dumps({k: row[k] for k in (
+        "name", "study", "protocol_id", "seed", "status", "session_sha256", "protocol_sha256",
+        "software", "devices")} | {"devices_opened": opened}))
+    return files
 
 
 def _safe(what: str, name: str) -> str:

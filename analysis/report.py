@@ -182,7 +182,7 @@ def _one_protocol(sessions: list[dict[str, Any]], store_path: str | Path) -> Non
 
 
 def write_report(store_path: str | Path, out_dir: str | Path, *,
-                 sections: Sequence[str] | None = None) -> Path:
+                 sections: Sequence[str] | None = None, progress: bool = False) -> Path:
     """Write ``report.html``, ``report.md`` and ``figures/*.png`` for a store.
 
     Parameters
@@ -196,6 +196,9 @@ def write_report(store_path: str | Path, out_dir: str | Path, *,
     sections : sequence of str, optional
         The sections to write instead of the stored protocol's ``[analysis] report`` list (for
         a store whose protocol has none, or to write part of a report).
+    progress : bool, default False
+        Show progress on standard error (a bar on a terminal, a line every few seconds
+        otherwise) when the work takes more than a second.
 
     Returns
     -------
@@ -261,8 +264,14 @@ def write_report(store_path: str | Path, out_dir: str | Path, *,
                             attempts=attempts_table(reader), protocol=protocol, out_dir=out,
                             fig_dir=fig_dir)
         blocks = header_blocks(ctx, kinds)
-        for name in names:
-            blocks += run_section(name, ctx)
+        from handlab.sessions.progress import StepProgress
+
+        with StepProgress("report", len(names), live=None if progress else False,
+                          after_s=1.0 if progress else float("inf")) as steps:
+            for name in names:
+                steps.advance(0, item=name)
+                blocks += run_section(name, ctx)
+                steps.advance()
         (out / "report.html").write_text(render_html(blocks, f"handlab report: {pid}"),
                                          encoding="utf-8")
         (out / "report.md").write_text(render_md(blocks), encoding="utf-8")

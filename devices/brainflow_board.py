@@ -38,26 +38,15 @@ import numpy as np
 from .base import Device, EmgSource, ImuSource, SampleBlock
 from .errors import DeviceIOError, DeviceTypeError, DeviceValueError, shown
 from .myo import SampleClock
+from .stream_facts import BRAINFLOW_CAPABILITY, BRAINFLOW_IMU_AXES
 
 __all__ = ["BrainflowBoard", "BrainflowEmg", "BrainflowImu", "board_id", "describe_board",
            "BRAINFLOW_CAPABILITY"]
 
 logger = logging.getLogger(__name__)
 
-_IMU_AXES = {"ax": ("accel_channels", 0), "ay": ("accel_channels", 1),
-             "az": ("accel_channels", 2), "gx": ("gyro_channels", 0),
-             "gy": ("gyro_channels", 1), "gz": ("gyro_channels", 2)}
+_IMU_AXES = BRAINFLOW_IMU_AXES
 
-#: What a BrainFlow binding can serve (see :mod:`handlab.sessions.capabilities`): the board
-#: decides channels and rate (``describe_board``), checked at open; EMG in uV, scaled to V.
-BRAINFLOW_CAPABILITY: Mapping[str, Any] = {
-    "kinds": ("emg", "imu"),
-    "channels": "from the device",
-    "rates_hz": "from the device",
-    "formats": {"emg": ("V",), "imu": ("mixed",)},
-    "imu_channels": tuple(_IMU_AXES),
-    "checked": "from the board's description (BoardShim.get_board_descr) and at open",
-}
 
 
 def _import_brainflow() -> ModuleType:

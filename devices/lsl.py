@@ -41,6 +41,8 @@ import numpy as np
 
 from .base import EmgSource, ImuSource, SampleBlock, SmartGloveSource
 from .errors import DeviceIOError, DeviceTypeError, DeviceValueError, shown
+from .stream_facts import (LSL_CAPABILITY, LSL_FLOAT_FORMATS, LSL_INTEGER_FORMATS,
+                           LSL_ROLE_FORMATS)
 
 __all__ = ["LslEmg", "LslImu", "LslSmartGlove", "LslPublisher", "list_streams",
            "CHANNEL_FORMATS", "LSL_CAPABILITY"]
@@ -54,23 +56,14 @@ CHANNEL_FORMATS = {1: "float32", 2: "double64", 3: "string", 4: "int32", 5: "int
 #: for liblsl's unicast wave to the known peers (UnicastMinRTT is 0.75 s by default), which
 #: finds the outlets whose multicast responders share a port with another on one host
 _SECOND_LOOK_S = 1.0
-_FLOAT = ("float32", "double64")
-_INTEGER = ("int8", "int16", "int32", "int64")
+_FLOAT = LSL_FLOAT_FORMATS
+_INTEGER = LSL_INTEGER_FORMATS
 #: per role kind: the channel formats a stream may have
-_ROLE_FORMATS = {"emg": _FLOAT + _INTEGER, "imu": _FLOAT, "smart-glove": _FLOAT + _INTEGER}
+_ROLE_FORMATS = LSL_ROLE_FORMATS
 #: unit names a stream may declare for an EMG role in volts, and their factor to volts
 _VOLT_UNITS = {"v": 1.0, "volt": 1.0, "volts": 1.0, "mv": 1e-3, "millivolts": 1e-3,
                "uv": 1e-6, "µv": 1e-6, "μv": 1e-6, "microvolts": 1e-6}
 
-#: What an LSL binding can serve (see :mod:`handlab.sessions.capabilities`): channels, rate
-#: and format come from the stream and are checked when the device opens.
-LSL_CAPABILITY: Mapping[str, Any] = {
-    "kinds": ("emg", "imu", "smart-glove"),
-    "channels": "from the device",
-    "rates_hz": "from the device",
-    "formats": {k: v for k, v in _ROLE_FORMATS.items()},
-    "checked": "when the stream is resolved at open",
-}
 
 
 def _import_pylsl() -> ModuleType:
@@ -297,7 +290,15 @@ class _Inlet:
         last_correction = time.monotonic()
         while self._running:
             try:
-                chunk, ts = inlet.pull_chunk(timeout=0.05, max_samples=4096)
+                # wait for the first sample only (a chunk pull with a timeout waits for a full
+                # chunk or the whole timeout, adding up to that much latency), then take
+                # whatever else has arrived without waiting
+                first, t_first = inlet.pull_sample(timeout=0.05)
+                if t_first is None:
+                    chunk, ts = [], []
+                else:
+                    chunk, ts = inlet.pull_chunk(timeout=0.0, max_samples=4095)
+                    chunk, ts = [first, *chunk], [t_first, *ts]
             except Exception as exc:     # the inlet was closed under us, or liblsl failed
                 if self._running:
                     logger.error("%s: reading the LSL stream failed: %s", self.device.role, exc)

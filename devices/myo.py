@@ -22,6 +22,7 @@ import numpy as np
 from handlab.models.checks import INVALID_VALUE, check_int, check_option, check_positive
 
 from .errors import DeviceValueError
+from .stream_facts import MYO_EMG_RATE_HZ, MYO_IMU_RATE_HZ, MYO_N_EMG_CHANNELS
 
 __all__ = [
     "MyoProtocolError",
@@ -82,10 +83,10 @@ BATTERY_SERVICE = _sig_uuid(0x180F)
 BATTERY_LEVEL_CHAR = _sig_uuid(0x2A19)     #: read/notify, one byte, percent
 DEVICE_NAME_CHAR = _sig_uuid(0x2A00)
 
-EMG_RATE_HZ = 200.0          # MYOHW_EMG_DEFAULT_STREAMING_RATE
-EMG_SAMPLES_PER_PACKET = 2   # myohw_emg_data_t: sample1, sample2
-N_EMG_CHANNELS = 8           # myohw_num_emg_sensors
-IMU_RATE_HZ = 50.0           # MYOHW_DEFAULT_IMU_SAMPLE_RATE
+EMG_RATE_HZ = MYO_EMG_RATE_HZ          # MYOHW_EMG_DEFAULT_STREAMING_RATE
+EMG_SAMPLES_PER_PACKET = 2             # myohw_emg_data_t: sample1, sample2
+N_EMG_CHANNELS = MYO_N_EMG_CHANNELS    # myohw_num_emg_sensors
+IMU_RATE_HZ = MYO_IMU_RATE_HZ          # MYOHW_DEFAULT_IMU_SAMPLE_RATE
 
 _ORIENTATION_SCALE = 16384.0   # MYOHW_ORIENTATION_SCALE
 _ACCELEROMETER_SCALE = 2048.0  # MYOHW_ACCELEROMETER_SCALE

@@ -46,6 +46,7 @@ from .myo import (BATTERY_LEVEL_CHAR, COMMAND_CHAR, CONTROL_SERVICE, EMG_DATA_CH
                   decode_myo_info, set_mode_command, sleep_mode_command, vibrate_command,
                   vibration_command)
 from .safety import VibrationLimits, WireStep
+from .stream_facts import MYO_IMU_CHANNEL_UNITS, MYO_IMU_CHANNELS
 
 __all__ = ["FoundMyo", "scan", "MyoArmband", "MyoEmg", "MyoImu", "MyoVibration",
            "EMG_CHANNELS", "IMU_CHANNELS", "IMU_CHANNEL_UNITS"]
@@ -53,8 +54,8 @@ __all__ = ["FoundMyo", "scan", "MyoArmband", "MyoEmg", "MyoImu", "MyoVibration",
 logger = logging.getLogger(__name__)
 
 EMG_CHANNELS = [f"emg{i}" for i in range(N_EMG_CHANNELS)]
-IMU_CHANNELS = ["qw", "qx", "qy", "qz", "ax", "ay", "az", "gx", "gy", "gz"]
-IMU_CHANNEL_UNITS = ["1"] * 4 + ["g"] * 3 + ["deg/s"] * 3
+IMU_CHANNELS = list(MYO_IMU_CHANNELS)
+IMU_CHANNEL_UNITS = list(MYO_IMU_CHANNEL_UNITS)
 
 _IMU_STREAMING_MODES = {IMU_MODES["send_data"], IMU_MODES["send_all"], IMU_MODES["send_raw"]}
 _MAX_PENDING_WRITES = 16

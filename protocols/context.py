@@ -16,8 +16,8 @@ if TYPE_CHECKING:
 
     from .schema.protocol import Protocol
 
-__all__ = ["Prompter", "ModelStore", "Rig", "Recorder", "TrialContext", "TrialFailed",
-           "EmergencyStopped"]
+__all__ = ["Prompter", "ModelStore", "Rig", "Recorder", "RecordingTap", "TrialContext",
+           "TrialFailed", "EmergencyStopped"]
 
 logger = logging.getLogger(__name__)
 
@@ -72,8 +72,20 @@ class Rig(TypingProtocol):
 _PREALLOCATED_ROWS = 2**20
 
 
+class RecordingTap(TypingProtocol):
+    """Sees what a :class:`Recorder` records as it is recorded (the live view). Called on the
+    control thread: each method must return at once (no copying, waiting or I/O)."""
+
+    def stream_opened(self, buffer: _Buffer, name: str) -> None: ...
+
+    def samples(self, buffer: _Buffer, start: int, stop: int) -> None:
+        """Rows ``start:stop`` were appended to ``buffer`` (rows are never changed after)."""
+
+    def event(self, t_s: float, kind: str, text: str, data: dict[str, Any] | None) -> None: ...
+
+
 class _Buffer:
-    __slots__ = ("data", "t", "n", "units", "channels", "rate_hz")
+    __slots__ = ("data", "t", "n", "units", "channels", "rate_hz", "tap")
 
     def __init__(self, n_channels: int, units: str, channels: list[str], rate_hz: float | None,
                  dtype: type, capacity: int) -> None:
@@ -85,6 +97,7 @@ class _Buffer:
         self.units = units
         self.channels = channels
         self.rate_hz = rate_hz
+        self.tap: Any = None     # RecordingTap.samples, when a live view watches the stream
 
     def _grow(self, need: int) -> None:
         import numpy as np
@@ -103,6 +116,8 @@ class _Buffer:
         self.data[self.n:self.n + k] = data
         self.t[self.n:self.n + k] = t
         self.n += k
+        if k and self.tap is not None:
+            self.tap(self, self.n - k, self.n)
 
     def append_row(self, t: float, row: Any) -> None:
         if self.n >= len(self.t):
@@ -110,14 +125,18 @@ class _Buffer:
         self.data[self.n] = row
         self.t[self.n] = t
         self.n += 1
+        if self.tap is not None:
+            self.tap(self, self.n - 1, self.n)
 
 
 class Recorder:
-    """Per-trial stream buffers, written to the store in the trial's transaction."""
+    """Per-trial stream buffers, written to the store in the trial's transaction; ``view``
+    (a :class:`RecordingTap`), when given, sees every stream, sample and event as it comes."""
 
-    def __init__(self) -> None:
+    def __init__(self, view: RecordingTap | None = None) -> None:
         self._streams: dict[str, _Buffer] = {}
         self.events: list[tuple[float, str, str, dict[str, Any] | None]] = []
+        self.view = view
 
     def stream(self, name: str, channels: list[str], units: str, rate_hz: float | None,
                *, dtype: type | None = None, expected_s: float = 60.0) -> _Buffer:
@@ -130,10 +149,15 @@ class Recorder:
         buf = _Buffer(len(channels), units, channels, rate_hz,
                       np.float64 if dtype is None else dtype, cap)
         self._streams[name] = buf
+        if self.view is not None:
+            self.view.stream_opened(buf, name)
+            buf.tap = self.view.samples
         return buf
 
     def event(self, t_s: float, kind: str, text: str, data: dict[str, Any] | None = None) -> None:
         self.events.append((t_s, kind, text, data))
+        if self.view is not None:
+            self.view.event(t_s, kind, text, data)
         logger.debug("%.3f %s %s", t_s, kind, text)
 
     def streams(self) -> list[tuple[str, np.ndarray, np.ndarray, str, list[str], float | None]]:

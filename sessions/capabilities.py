@@ -7,11 +7,11 @@ checked when it opens; what can be known before (a BrainFlow board's rate and EM
 count from BrainFlow's board description, the number of channels an ``lsl`` or ``brainflow``
 binding selects) is checked here too.
 
-The LSL and BrainFlow role classes carry their capability as the class attribute
-``capability`` (:data:`handlab.devices.lsl.LSL_CAPABILITY`,
-:data:`handlab.devices.brainflow_board.BRAINFLOW_CAPABILITY`). The Myo and serial sensor
-drivers' capabilities are declared in :data:`DECLARED` below, from the constants of their
-modules (the Myo's ``EMG_RATE_HZ``, the serial firmware's stream rates).
+The facts come from :mod:`handlab.devices.stream_facts`, which imports neither numpy nor a
+device library, so that validating a session stays cheap: the LSL and BrainFlow role classes
+carry their capability as the class attribute ``capability`` (``LSL_CAPABILITY``,
+``BRAINFLOW_CAPABILITY``); the Myo and serial sensor drivers' are declared in :data:`DECLARED`
+below, from the same constants their modules stream with.
 
 :func:`capability_problems` returns one sentence per binding that cannot serve its role, naming
 the role, the driver, what the role requires, what the driver offers and what to do, so that
@@ -23,50 +23,37 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Any
 
+from handlab.devices.stream_facts import (BRAINFLOW_CAPABILITY, FROM_DEVICE, HAND_STATE_RATE_HZ,
+                                          LSL_CAPABILITY, MYO_EMG_RATE_HZ, MYO_IMU_CHANNELS,
+                                          MYO_IMU_RATE_HZ, MYO_N_EMG_CHANNELS,
+                                          SMART_GLOVE_RATE_HZ, SOFT_GLOVE_FSR_RATE_HZ)
+
 __all__ = ["DECLARED", "FROM_DEVICE", "capability_of", "binding_problems",
            "capability_problems"]
 
-#: The value of a capability field the device itself reports (checked at open).
-FROM_DEVICE = "from the device"
-
-
-def _declared() -> dict[str, dict[str, dict[str, Any]]]:
-    from handlab.devices.myo import EMG_RATE_HZ, IMU_RATE_HZ, N_EMG_CHANNELS
-    from handlab.devices.myo_ble import IMU_CHANNELS
-    from handlab.devices.serial.hand import STATE_RATE_HZ
-    from handlab.devices.serial.smart_glove import SMART_GLOVE_RATE_HZ
-    from handlab.devices.serial.soft_glove import FSR_RATE_HZ
-
-    return {
-        "myo": {"emg": {"channels": N_EMG_CHANNELS, "rates_hz": (EMG_RATE_HZ,),
-                        "units": ("int8",)},
-                "imu": {"channels": list(IMU_CHANNELS), "rates_hz": (IMU_RATE_HZ,)}},
-        "smart-glove": {"smart-glove": {"channels": 3, "rates_hz": (SMART_GLOVE_RATE_HZ,),
-                                        "units": ("counts",)}},
-        "soft-glove": {"glove": {"rates_hz": (FSR_RATE_HZ,), "rate_key": "fsr_rate_hz",
-                                 "units": ("N",)}},
-        "serial-hand": {"hand": {"rates_hz": (STATE_RATE_HZ,), "rate_key": "force_rate_hz",
-                                 "units": ("N",)}},
-    }
-
-
 #: driver -> role kind -> ``{"channels": int or list of names, "rates_hz": tuple,
-#: "units": tuple, "rate_key": the role's rate field}`` of the drivers whose module does not
-#: carry a ``capability`` attribute (built on first use; see :func:`capability_of`)
-DECLARED: dict[str, dict[str, dict[str, Any]]] = {}
+#: "units": tuple, "rate_key": the role's rate field}`` of the drivers whose stream the device
+#: fixes (see :func:`capability_of`)
+DECLARED: dict[str, dict[str, dict[str, Any]]] = {
+    "myo": {"emg": {"channels": MYO_N_EMG_CHANNELS, "rates_hz": (MYO_EMG_RATE_HZ,),
+                    "units": ("int8",)},
+            "imu": {"channels": list(MYO_IMU_CHANNELS), "rates_hz": (MYO_IMU_RATE_HZ,)}},
+    "smart-glove": {"smart-glove": {"channels": 3, "rates_hz": (SMART_GLOVE_RATE_HZ,),
+                                    "units": ("counts",)}},
+    "soft-glove": {"glove": {"rates_hz": (SOFT_GLOVE_FSR_RATE_HZ,), "rate_key": "fsr_rate_hz",
+                             "units": ("N",)}},
+    "serial-hand": {"hand": {"rates_hz": (HAND_STATE_RATE_HZ,), "rate_key": "force_rate_hz",
+                             "units": ("N",)}},
+}
 
 
 def capability_of(driver: str) -> Mapping[str, Any] | None:
     """The declared capability of a real input driver: ``{"kinds": ..., ...}``, ``FROM_DEVICE``
     fields for LSL and BrainFlow; None for a driver with nothing to declare (an actuator)."""
     if driver == "lsl":
-        from handlab.devices.lsl import LslEmg
-        return LslEmg.capability
+        return LSL_CAPABILITY
     if driver == "brainflow":
-        from handlab.devices.brainflow_board import BrainflowEmg
-        return BrainflowEmg.capability
-    if not DECLARED:
-        DECLARED.update(_declared())
+        return BRAINFLOW_CAPABILITY
     kinds = DECLARED.get(driver)
     return None if kinds is None else {"kinds": tuple(kinds), "by_kind": kinds}
 

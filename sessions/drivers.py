@@ -6,7 +6,8 @@ connection: bindings naming the same armband (``address`` or ``name``) get role 
 :class:`handlab.devices.myo_ble.MyoArmband`. Likewise the EMG and IMU roles of one BrainFlow
 board (same ``board``, ``serial_port`` and ``mac_address``) share one BrainFlow session
 (:class:`handlab.devices.brainflow_board.BrainflowBoard`); an ``lsl`` binding is an inlet of
-its own (:mod:`handlab.devices.lsl`).
+its own (:mod:`handlab.devices.lsl`); a ``browser`` binding is the subject's screen served as a
+page (:mod:`handlab.devices.browser`).
 
 The safety limits of a binding are built here from the session script (never from the
 protocol) and handed to the driver, whose base class applies them to every command.
@@ -46,6 +47,11 @@ class DriverFactory:
             return _lsl_role(role, spec, binding, self.clock)
         if binding.driver == "brainflow":
             return self._brainflow_role(role, spec, binding)
+        if binding.driver == "browser":
+            from handlab.devices.browser import BrowserDisplay
+
+            return BrowserDisplay(role, self.clock, shows=list(spec.shows), host=binding.host,
+                                  port=binding.port, ack_timeout_s=binding.ack_timeout_s)
         return _serial_device(role, spec, binding, limits, self.clock, grades=self.grades)
 
     def _myo_role(self, role: str, spec: Any, binding: Any, limits: Any) -> Device:

@@ -98,7 +98,7 @@ def population_identity(session_path: str | Path, n_subjects: int,
         The session's subjects are not simulated.
     """
     loaded = load_session(session_path)
-    if not loaded.model.subjects.simulated or not loaded.all_simulated:
+    if not loaded.model.subjects.simulated or not loaded.every_device_simulated:
         raise RunError(f"{session_path}: a population is simulated, but this session script "
                        "has real subjects or real devices; use a dry-run script (subjects."
                        "simulated = true and every device driver = \"simulated\")")

@@ -6,7 +6,7 @@ import logging
 import time
 from typing import Any
 
-from handlab.devices.base import Device, InputDevice
+from handlab.devices.base import Device, Display, InputDevice
 from handlab.devices.safety import (GloveLimits, GripperLimits, HandLimits, ProstheticHandLimits,
                             StimulationLimits, VibrationLimits, VibrationMotorLimits)
 from handlab.devices.sim.drivers import (SimDisplay, SimEmg, SimGlove, SimHand, SimImu,
@@ -76,6 +76,11 @@ class SessionRig:
             if self.bindings[role].driver == "simulated" or not callable(
                     getattr(d, "silent_for", None)):
                 continue
+            if isinstance(d, Display):        # a page that must acknowledge what it paints
+                self.watched[role] = (d, float(getattr(d, "ack_timeout_s", 1.0)))
+                if self.world is not None:     # a rehearsal: the simulated subject sees it too
+                    d.mirror = self._show_world
+                continue
             if not isinstance(d, InputDevice) and getattr(d, "stream_channels", None) is None:
                 continue                                     # an actuator with no stream
             limit = self.bindings[role].silence_s or self._silence_default
@@ -122,13 +127,25 @@ class SessionRig:
         for d in self.devices.values():
             d.commands_blocked = blocked
 
+    def _show_world(self, **state: Any) -> None:
+        """What a real display shows, for the simulated world's subject (a rehearsal)."""
+        if self.holder.world is not None:
+            self.holder.world.show(**state)
+
     def check_inputs(self) -> None:
         """The input watchdog: if a real input device has delivered nothing for longer than its
-        allowed silence, every actuator goes to its safe state and the trial fails."""
+        allowed silence, or a display's page is gone or has not acknowledged an update for
+        longer than its limit, every actuator goes to its safe state and the trial fails."""
         for role, (device, limit) in self.watched.items():
             quiet = device.silent_for()
             if quiet is not None and quiet > limit:
                 self.safe_state()
+                if isinstance(device, Display):
+                    what = ("no page has connected" if quiet == float("inf") else
+                            f"the page was gone or did not acknowledge an update for "
+                            f"{quiet:.2f} s (limit {limit:.2f} s)")
+                    raise TrialFailed(f"watchdog: display '{role}' ({device.driver}): {what}; "
+                                      "actuators made safe")
                 raise TrialFailed(f"watchdog: input '{role}' ({device.driver}) delivered no data "
                                   f"for {quiet:.2f} s (limit {limit:.2f} s); actuators made safe")
 

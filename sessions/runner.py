@@ -86,7 +86,8 @@ def run_session(session_path: str | Path, *, store_path: str | Path | None = Non
                 prompter_factory: Callable[..., Any] | None = None,
                 progress: Callable[[str], None] | None = None,
                 stop_when: Callable[[PlanEntry], bool] | None = None,
-                tick_times: list[float] | None = None) -> RunSummary:
+                tick_times: list[float] | None = None, view: Any = None,
+                status_factory: Callable[..., Any] | None = None) -> RunSummary:
     """Run (or resume) a session script.
 
     Parameters
@@ -107,6 +108,13 @@ def run_session(session_path: str | Path, *, store_path: str | Path | None = Non
         Stop (leaving the session incomplete) once it returns True for a completed entry.
     tick_times : list, optional
         Receives the duration of every control tick's work (s), for benchmarks.
+    view : handlab.sessions.live_view.LiveView, optional
+        Sees every trial's streams, samples and events as they are recorded, and each trial's
+        start and end (the experimenter's live view); its owner closes it.
+    status_factory : callable, optional
+        Called as ``status_factory(plan, done, protocol, simulated_clock=...)`` once the plan
+        is known; returns the live status (:class:`handlab.sessions.progress.RunProgress`),
+        which then writes the trial lines (instead of ``progress``) and every other message.
     """
     loaded = load_session(session_path)
     sm = loaded.model
@@ -175,7 +183,8 @@ def run_session(session_path: str | Path, *, store_path: str | Path | None = Non
                 created_utc=_dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
                 subjects={s: (None if p is None else p.to_dict()) for s, p in profiles.items()})
         return _run_plan(store, sid, loaded, plan, profiles, rig, seed, len(aborted),
-                         prompter_factory, say, stop_when, tick_times)
+                         prompter_factory, say, stop_when, tick_times, view=view,
+                         status_factory=status_factory)
     finally:
         store.close()
 
@@ -202,10 +211,40 @@ def _run_plan(store: Store, sid: int, loaded: LoadedSession, plan: list[PlanEntr
               profiles: dict[str, Any], rig: SessionRig, seed: int,
               aborted_before: int, prompter_factory: Callable[..., Any] | None,
               say: Callable[[str], None], stop_when: Callable[[PlanEntry], bool] | None,
-              tick_times: list[float] | None) -> RunSummary:
+              tick_times: list[float] | None, view: Any = None,
+              status_factory: Callable[..., Any] | None = None) -> RunSummary:
     done = store.completed_plan_indices(sid)
     # continue the session clock where the last completed trial ended
     clock = _make_clock(loaded, store.last_completed_end_s(sid))
+    status_view = None
+    if status_factory is not None:
+        status_view = status_factory(plan, set(done), loaded.protocol.model,
+                                     simulated_clock=isinstance(clock, SimulatedClock))
+        say = status_view.say
+    try:
+        return _run_entries(store, sid, loaded, plan, profiles, rig, seed, aborted_before,
+                            prompter_factory, say, stop_when, tick_times, view, status_view,
+                            clock, done)
+    finally:
+        if status_view is not None:
+            status_view.close()
+
+
+def _run_entries(store: Store, sid: int, loaded: LoadedSession, plan: list[PlanEntry],
+                 profiles: dict[str, Any], rig: SessionRig, seed: int, aborted_before: int,
+                 prompter_factory: Callable[..., Any] | None, say: Callable[[str], None],
+                 stop_when: Callable[[PlanEntry], bool] | None, tick_times: list[float] | None,
+                 view: Any, status_view: Any, clock: Clock, done: set[int]) -> RunSummary:
+    def trial_line(entry: PlanEntry, status: str, reason: str | None,
+                   duration_s: float | None, line: str) -> None:
+        if status_view is not None:
+            status_view.trial_ended(entry, status, reason, duration_s)
+        else:
+            say(line)
+    if all(e.index in done for e in plan):     # a resume with nothing left: no device opens
+        store.set_session_status(sid, "completed")
+        return RunSummary(store.path, loaded.model.session.id, len(plan), 0, aborted_before,
+                          0, len(plan), 0.0)
     rig.clock = clock
     if prompter_factory is not None:
         prompter = prompter_factory(rig)
@@ -224,6 +263,14 @@ def _run_plan(store: Store, sid: int, loaded: LoadedSession, plan: list[PlanEntr
         raise DeviceIOError(f"the devices could not be opened, so no trial ran: {exc}. Check "
                             "them with 'handlab devices check SESSION.toml'; then run again "
                             "with --resume") from exc
+    # what the devices report once open (firmware, battery, serial number, board id), kept
+    # with the session: the ``devices`` column holds what was known before they opened
+    opened = {role: dev.info() for role, dev in rig.devices.items()}
+    store.add_event(sid, clock.now(), "devices-opened", "devices opened",
+                    json.loads(json.dumps(opened, default=str)))
+    for device in rig.devices.values():   # a browser display: the page the subject looks at
+        if isinstance(getattr(device, "url", None), str):
+            say(f"{device.role}: open {device.url} on the subject's screen")
     current_subject = None
     publisher = None
     armed = rig.estop.armed()           # Ctrl-C: actuators safe at once, then ask
@@ -240,11 +287,15 @@ def _run_plan(store: Store, sid: int, loaded: LoadedSession, plan: list[PlanEntr
             attempts = 0
             while True:
                 attempts += 1
+                _store_notes(store, sid, prompter, publisher, view)
+                if status_view is not None:
+                    status_view.trial_started(entry)
+                t_attempt = clock.now()
                 try:
                     _wait_for_inputs(store, sid, rig, clock)
                     status, reason = _run_attempt(store, sid, loaded, entry, profiles, rig,
                                                   clock, prompter, models, seed, tick_times,
-                                                  publisher)
+                                                  publisher, view=view)
                 except EmergencyStopped as stop:     # between trials: nothing to mark
                     rig.safe_state()
                     status, reason = "stopped", f"emergency stop ({stop.source})"
@@ -258,8 +309,10 @@ def _run_plan(store: Store, sid: int, loaded: LoadedSession, plan: list[PlanEntr
                     if publisher is not None:
                         publisher.event(clock.now(), "emergency-stop", f"{reason}: {answer}",
                                         {"plan_index": entry.index})
-                    say(f"{entry.subject} {entry.block} #{entry.trial} {entry.kind}: {reason}; "
-                        f"{answer}")
+                    trial_line(entry, "skipped" if answer == "skip" else "stopped",
+                               f"{reason}; {answer}", clock.now() - t_attempt,
+                               f"{entry.subject} {entry.block} #{entry.trial} {entry.kind}: "
+                               f"{reason}; {answer}")
                     if answer == "retry":
                         continue
                     if answer == "skip":
@@ -268,12 +321,14 @@ def _run_plan(store: Store, sid: int, loaded: LoadedSession, plan: list[PlanEntr
                     raise KeyboardInterrupt
                 if status == "completed":
                     completed += 1
-                    say(f"{entry.subject} {entry.block} #{entry.trial} {entry.kind} "
-                        f"{_cond(entry)}: completed")
+                    trial_line(entry, "completed", None, clock.now() - t_attempt,
+                               f"{entry.subject} {entry.block} #{entry.trial} {entry.kind} "
+                               f"{_cond(entry)}: completed")
                     break
                 failed += 1
-                say(f"{entry.subject} {entry.block} #{entry.trial} {entry.kind} {_cond(entry)}: "
-                    f"failed ({reason})")
+                trial_line(entry, "failed", reason, clock.now() - t_attempt,
+                           f"{entry.subject} {entry.block} #{entry.trial} {entry.kind} "
+                           f"{_cond(entry)}: failed ({reason})")
                 answer = prompter.decide_after_failure(clock.now(), entry, reason, attempts,
                                                        MAX_ATTEMPTS)
                 store.add_event(sid, clock.now(), "decision",
@@ -283,6 +338,8 @@ def _run_plan(store: Store, sid: int, loaded: LoadedSession, plan: list[PlanEntr
                     continue
                 if answer == "skip":
                     skipped += 1
+                    if status_view is not None:
+                        status_view.trial_ended(entry, "skipped", reason, None)
                     break
                 raise RunError(f"the experimenter stopped the session after: {reason}")
             if stop_when is not None and entry.index in store.completed_plan_indices(sid) \
@@ -300,6 +357,10 @@ def _run_plan(store: Store, sid: int, loaded: LoadedSession, plan: list[PlanEntr
         raise
     finally:
         armed.__exit__(None, None, None)
+        try:
+            _store_notes(store, sid, prompter, publisher, view)
+        except StoreError as exc:        # the run's own outcome (or error) is what to report
+            logger.error("storing the experimenter's notes: %s", exc)
         if publisher is not None:
             publisher.close()
         try:
@@ -309,6 +370,18 @@ def _run_plan(store: Store, sid: int, loaded: LoadedSession, plan: list[PlanEntr
             store.add_event(sid, clock.now(), "device", f"closing the devices: {exc}")
     return RunSummary(store.path, loaded.model.session.id, completed, failed, aborted_before,
                       skipped, len(plan), clock.now() - t_begin)
+
+
+def _store_notes(store: Store, sid: int, prompter: Any, publisher: Any, view: Any) -> None:
+    """The experimenter's notes taken between trials, as session events (a note taken
+    during a trial is an event of that trial, stored with it)."""
+    take = getattr(prompter, "take_pending_notes", None)
+    for t_s, text in (take() if callable(take) else ()):
+        store.add_event(sid, t_s, "note", text, {"by": "experimenter"})
+        if publisher is not None:
+            publisher.event(t_s, "note", text, {"by": "experimenter"})
+        if view is not None:
+            view.event(t_s, "note", text, {"by": "experimenter"})
 
 
 def _wait_for_inputs(store: Store, sid: int, rig: SessionRig, clock: Clock) -> None:
@@ -347,23 +420,37 @@ def _lsl_publisher(loaded: LoadedSession, clock: Clock, store: Store, sid: int) 
 
 
 def _cond(entry: PlanEntry) -> str:
-    return " ".join(f"{k}={v}" for k, v in entry.conditions.items())
+    from .progress import format_conditions
+
+    return format_conditions(entry.conditions)
 
 
 def _run_attempt(store: Store, sid: int, loaded: LoadedSession, entry: PlanEntry,
                  profiles: dict[str, Any], rig: SessionRig, clock: Clock,
                  prompter: Any, models: _StoreModels, seed: int,
                  tick_times: list[float] | None = None,
-                 publisher: Any = None) -> tuple[str, str | None]:
+                 publisher: Any = None, view: Any = None) -> tuple[str, str | None]:
     started = clock.now()
 
     def finish(record: TrialRecord) -> None:
         store.finish_attempt(sid, aid, record)
+        if view is not None:
+            view.trial_ended(clock.now(), entry.to_dict(), record.status,
+                             record.outcome.get("reason"), record.streams)
         if publisher is not None:
             publisher.trial_ended(clock.now(), entry.to_dict(), record.status, record.events,
                                   record.streams)
 
-    recorder = Recorder()
+    recorder = Recorder(view=view)
+
+    def streams() -> list[tuple[Any, ...]]:
+        """The recorder's streams and the devices' own (a display's update and paint times)."""
+        for device in rig.devices.values():
+            if callable(getattr(device, "trial_streams", None)):
+                for name, channels, units, t_s, data in device.trial_streams():
+                    recorder.stream(name, channels, units, None,
+                                    expected_s=0.0).append_block(t_s, data)
+        return recorder.streams()
     status, reason = "completed", None
     summary: dict[str, Any] = {}
     results: list[dict[str, Any]] = []
@@ -371,11 +458,15 @@ def _run_attempt(store: Store, sid: int, loaded: LoadedSession, entry: PlanEntry
     aid = store.begin_attempt(sid, entry.to_dict(), started)
     if publisher is not None:
         publisher.trial_started(started, entry.to_dict())
+    if view is not None:
+        view.trial_started(started, entry.to_dict())
     try:  # from here on, whatever happens is recorded against this attempt
         rig.start_attempt(profiles.get(entry.subject), entry.subject_index, entry.index, started)
         for role, device in rig.devices.items():   # how an input's stamps reach session time
             if callable(getattr(device, "clock_facts", None)):
                 recorder.event(started, "device-clock", role, device.clock_facts())
+            if callable(getattr(device, "trial_started", None)):   # e.g. a display's countdowns
+                device.trial_started(entry.to_dict())
         prompter.recorder = recorder
         ctx = TrialContext(protocol=loaded.protocol.model, entry=entry, rig=rig, clock=clock,
                            prompter=prompter, models=models, recorder=recorder,
@@ -397,7 +488,7 @@ def _run_attempt(store: Store, sid: int, loaded: LoadedSession, entry: PlanEntry
         finish(TrialRecord(
             status="aborted", duration_s=clock.now() - started,
             outcome={"reason": f"emergency stop ({source})"}, events=recorder.events,
-            streams=recorder.streams()))
+            streams=streams()))
         if isinstance(exc, EmergencyStopped):
             return "stopped", f"emergency stop ({source})"
         raise
@@ -407,14 +498,14 @@ def _run_attempt(store: Store, sid: int, loaded: LoadedSession, entry: PlanEntry
         recorder.event(clock.now(), "fault", reason)
         finish(TrialRecord(
             status="failed", duration_s=clock.now() - started, outcome={"reason": reason},
-            events=recorder.events, streams=recorder.streams()))
+            events=recorder.events, streams=streams()))
         raise
     finally:
         prompter.recorder = None
     finish(TrialRecord(
         status=status, duration_s=round(clock.now() - started, 9),
         outcome={} if reason is None else {"reason": reason}, summary=summary, results=results,
-        events=recorder.events, streams=recorder.streams(),
+        events=recorder.events, streams=streams(),
         models=ctx.saved_models if status == "completed" and ctx is not None else []))
     return status, reason
 

@@ -21,8 +21,8 @@ from handlab.protocols.loader import (LoadedProtocol, library_protocol_path, loa
 from handlab.protocols.plan import plan_problems
 from handlab.protocols.schema import Frozen
 
-__all__ = ["SessionInfo", "SubjectsSpec", "DeviceBinding", "SimulatedBinding", "MyoBinding",
-           "SerialBinding", "LslBinding", "BrainflowBinding", "LslSpec", "SafetySpec", "ScheduleSpec", "SessionScript", "LoadedSession",
+__all__ = ["SessionInfo", "SubjectsSpec", "SubjectFacts", "AmputationSpec", "SiteSpec", "DeviceBinding", "SimulatedBinding", "MyoBinding",
+           "SerialBinding", "LslBinding", "BrainflowBinding", "BrowserBinding", "LslSpec", "SafetySpec", "ScheduleSpec", "SessionScript", "LoadedSession",
            "load_session", "SUBJECT_ID_PATTERN", "DRIVER_ROLES", "ROLE_LIMITS", "role_limits"]
 
 #: The rule of a subject id: up to 8 letters, an optional '-' or '_', then 1 to 6 digits.
@@ -91,6 +91,63 @@ class SessionInfo(Frozen):
     notes: str = ""
 
 
+#: Keys a subject's facts never take: handlab keeps subjects pseudonymous.
+_IDENTIFYING_KEYS = ("name", "first_name", "last_name", "surname", "birth_date", "birthdate",
+                     "date_of_birth", "dob", "birthday", "address", "email", "phone")
+_Fact = Annotated[str, Field(min_length=1, max_length=200)]
+
+
+class AmputationSpec(Frozen):
+    """An amputee's limb loss as the study records it: ``level`` (e.g. ``"transradial"``),
+    ``side``, ``years_since`` (years since the amputation) and ``cause`` (e.g.
+    ``"traumatic"``, ``"congenital"``)."""
+
+    level: _Fact
+    side: Literal["left", "right", "bilateral"]
+    years_since: Annotated[float, _number("a number of years >= 0"), Field(ge=0, le=120)] | None = None
+    cause: _Fact | None = None
+
+
+class SubjectFacts(Frozen):
+    """``[subjects.facts.<id>]``: optional facts about one subject, as the study records them.
+
+    Pseudonymous: an age in whole or fractional years, never a birth date; no name. ``sex`` is
+    ``"M"``, ``"F"`` or ``"O"`` (other), ``handedness`` ``"R"``, ``"L"`` or ``"A"``
+    (ambidextrous), ``tested_side`` the side the electrodes are on (the dominant or the
+    affected side; ``tested_side_is`` says which), ``amputation`` for amputees, ``group`` a
+    study group label (``"healthy"``, ``"amputee"``).
+    """
+
+    age_years: Annotated[float, _number("a number of years"), Field(ge=0, le=120)] | None = None
+    sex: Literal["M", "F", "O"] | None = None
+    handedness: Literal["R", "L", "A"] | None = None
+    tested_side: Literal["left", "right"] | None = None
+    tested_side_is: Literal["dominant", "non-dominant", "affected", "unaffected"] | None = None
+    group: _Fact | None = None
+    amputation: AmputationSpec | None = None
+
+    @model_validator(mode="before")
+    @classmethod
+    def _pseudonymous(cls, data: Any) -> Any:
+        if isinstance(data, dict):
+            for key in data:
+                if str(key).lower() in _IDENTIFYING_KEYS:
+                    raise ValueError(
+                        f"{key!r} identifies a person: handlab keeps subjects pseudonymous "
+                        "(no names, birth dates or contact details); give age_years, sex, "
+                        "handedness, tested_side, group or amputation")
+        return data
+
+
+class SiteSpec(Frozen):
+    """``[site]``: where the session is recorded (``institution``, ``department``,
+    ``address``: of the lab, never of a subject)."""
+
+    institution: _Fact | None = None
+    department: _Fact | None = None
+    address: _Fact | None = None
+
+
 class SubjectsSpec(Frozen):
     """Pseudonymous subject ids, no names.
 
@@ -103,12 +160,18 @@ class SubjectsSpec(Frozen):
     ids: list[_SubjectId] = Field(min_length=1, max_length=MAX_SUBJECTS)
     simulated: bool = False
     cohort: Literal["default"] = "default"
+    #: optional facts per subject id (:class:`SubjectFacts`)
+    facts: dict[str, SubjectFacts] = Field(default_factory=dict, max_length=MAX_SUBJECTS)
 
     @model_validator(mode="after")
     def _unique(self) -> "SubjectsSpec":
         dupes = sorted({s for s in self.ids if self.ids.count(s) > 1})
         if dupes:
             raise ValueError(f"subject ids must be unique; repeated: {dupes}")
+        unknown = [s for s in self.facts if s not in self.ids]
+        if unknown:
+            raise ValueError(f"facts names subject {unknown[0]!r}, which is not in ids "
+                             f"{self.ids}; expected facts only for the session's subjects")
         return self
 
 
@@ -123,6 +186,7 @@ DRIVER_ROLES: dict[str, tuple[str, ...]] = {
     "hitdlr-hand": ("prosthetic-hand",),
     "lsl": ("emg", "imu", "smart-glove"),
     "brainflow": ("emg", "imu"),
+    "browser": ("display",),
 }
 
 #: Role kinds whose simulated devices synthesise the subject's own signals.
@@ -154,6 +218,10 @@ class _Binding(Frozen):
         default_factory=dict, max_length=MAX_ITEMS)
     silence_s: _Seconds | None = None
     safe: Literal["open", "hold"] | None = None
+    #: the recording device as the lab records it (exported with the data)
+    manufacturer: _Fact | None = None
+    model: _Fact | None = None
+    serial_number: _Fact | None = None
 
 
 class SimulatedBinding(_Binding):
@@ -221,8 +289,22 @@ class BrainflowBinding(_Binding):
     channels: list[_Channel] | None = Field(default=None, max_length=MAX_ITEMS)
 
 
+class BrowserBinding(_Binding):
+    """The subject's screen as a page in a web browser (``handlab.devices.browser``), served
+    on ``host`` (127.0.0.1 unless given; any other address can be reached from other machines,
+    so the page's URL then carries a random token) and ``port`` (0, the default: a free one).
+    ``ack_timeout_s`` is how long the page may be closed or leave an update unpainted before
+    the watchdog makes every actuator safe and fails the trial."""
+
+    driver: Literal["browser"]
+    host: Annotated[str, Field(min_length=1, max_length=255)] = "127.0.0.1"
+    port: Annotated[int, _number("a port number from 0 (a free port) to 65535"),
+                    Field(ge=0, le=65535)] = 0
+    ack_timeout_s: _Seconds = 1.0
+
+
 DeviceBinding = Annotated[Union[SimulatedBinding, MyoBinding, SerialBinding, LslBinding,
-                                BrainflowBinding],
+                                BrainflowBinding, BrowserBinding],
                           Field(discriminator="driver")]
 
 
@@ -264,6 +346,7 @@ class SessionScript(Frozen):
     safety: SafetySpec = Field(default_factory=SafetySpec)
     schedule: ScheduleSpec = Field(default_factory=ScheduleSpec)
     lsl: LslSpec = Field(default_factory=LslSpec)
+    site: SiteSpec = Field(default_factory=SiteSpec)
 
 
 @dataclass(frozen=True)
@@ -278,6 +361,14 @@ class LoadedSession:
 
     @property
     def all_simulated(self) -> bool:
+        """Every device is simulated, apart from browser displays (a rehearsal watched on a
+        page): the session may run on the simulated clock."""
+        return all(b.driver in ("simulated", "browser") for b in self.model.devices.values())
+
+    @property
+    def every_device_simulated(self) -> bool:
+        """Every role is bound to ``driver = "simulated"`` (a browser display included): the
+        session needs nothing outside the process (benchmarks, power simulations)."""
         return all(b.driver == "simulated" for b in self.model.devices.values())
 
 
@@ -299,8 +390,10 @@ def load_session(path: str | Path) -> LoadedSession:
     Raises
     ------
     ProtocolError
-        If the script or its protocol is invalid, a protocol role is not bound, or a binding
-        names a role the protocol does not have.
+        If the script or its protocol is invalid, a protocol role is not bound, a binding
+        names a role the protocol does not have, or a real driver cannot serve the role it is
+        bound to (:func:`handlab.sessions.capabilities.capability_problems`: channels, rates,
+        units; what only the device can tell is checked when it opens).
     """
     path = Path(path)
     data, text = read_toml(path)
@@ -341,8 +434,27 @@ def load_session(path: str | Path) -> LoadedSession:
                 f"devices.{role}: a simulated '{roles[role].kind}' input records a simulated "
                 "person, but subjects.simulated is false (real subjects); bind a real driver "
                 "or set subjects.simulated = true", path)
+    for role, binding in model.devices.items():
+        if (binding.driver == "simulated" and roles[role].kind == "display"
+                and not model.subjects.simulated):
+            raise ProtocolError(
+                f"devices.{role}: a real subject cannot see a simulated display, but display "
+                f"role '{role}' is bound to driver 'simulated' and subjects.simulated is false; "
+                f"bind {role} = {{ driver = \"browser\" }} (the subject's screen in a browser "
+                "page) or set subjects.simulated = true", path)
     _check_simulated_roles(protocol.model, model.devices, path)
-    return LoadedSession(model, text, hashlib.sha256(text.encode()).hexdigest(), str(path), protocol)
+    loaded = LoadedSession(model, text, hashlib.sha256(text.encode()).hexdigest(), str(path),
+                           protocol)
+    if not all_sim:
+        from .capabilities import capability_problems
+
+        problems = capability_problems(loaded)
+        if problems:
+            raise ProtocolError(
+                f"the devices bound cannot serve the protocol's roles ({len(problems)} "
+                f"problem{'s' if len(problems) > 1 else ''}):\n  " + "\n  ".join(problems),
+                path)
+    return loaded
 
 
 def _check_plan_size(protocol: Any, script: SessionScript, path: Path) -> None:
@@ -434,6 +546,10 @@ def _check_binding(role: str, kind: str, binding: Any, path: Path) -> None:
                 f"devices.{role}.driver: driver {binding.driver!r} cannot be a '{kind}' role (it "
                 f"serves {', '.join(allowed)}); for '{kind}' use "
                 f"{', '.join(repr(d) for d in ['simulated', *able])}", path)
+    if binding.driver == "browser" and binding.silence_s is not None:
+        raise ProtocolError(f"devices.{role}.silence_s: a browser display's watchdog limit is "
+                            "ack_timeout_s (how long the page may be closed or leave an update "
+                            "unpainted); use ack_timeout_s instead of silence_s", path)
     if binding.driver == "simulated" and binding.silence_s is not None:
         raise ProtocolError(f"devices.{role}.silence_s: a simulated device cannot go silent, so "
                             "it has no input watchdog; remove silence_s or bind a real driver",

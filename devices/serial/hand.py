@@ -18,6 +18,7 @@ import numpy as np
 from ..base import HandActuator, SampleBlock
 from ..errors import DeviceIOError, DeviceValueError
 from ..safety import HandLimits, WireStep
+from ..stream_facts import HAND_STATE_RATE_HZ
 from .device import SerialDevice
 from .lineproto import LineProtocolError
 from .transport import SampleBuffer
@@ -25,7 +26,7 @@ from .transport import SampleBuffer
 __all__ = ["SerialHand", "HAND_SAFE_ACTIONS"]
 
 HAND_SAFE_ACTIONS = ("hold", "open")
-STATE_RATE_HZ = 50.0     # the reference firmware's stream; not stated in the papers
+STATE_RATE_HZ = HAND_STATE_RATE_HZ   # the reference firmware's stream
 
 
 class SerialHand(SerialDevice, HandActuator):

@@ -21,13 +21,14 @@ from ..base import ProstheticHand
 from ..errors import DeviceIOError, DeviceValueError
 from ..hitdlr import INSTRUCTION_FRAMES
 from ..safety import ProstheticHandLimits, WireStep
+from ..stream_facts import PROSTHETIC_HAND_STATE_RATE_HZ
 from .device import SerialDevice
 from .hand import HAND_SAFE_ACTIONS
 from .lineproto import LineProtocolError
 
 __all__ = ["SerialProstheticHand"]
 
-STATE_RATE_HZ = 50.0     # the reference firmware's stream; not stated in the paper
+STATE_RATE_HZ = PROSTHETIC_HAND_STATE_RATE_HZ   # the reference firmware's stream
 
 
 class SerialProstheticHand(SerialDevice, ProstheticHand):

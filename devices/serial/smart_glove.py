@@ -16,13 +16,13 @@ from typing import Any
 
 from ..base import SampleBlock, SmartGloveSource
 from ..smart_glove import CHANNELS, LineError, is_comment, parse_line
+from ..stream_facts import SMART_GLOVE_RATE_HZ   # the reference firmware's rate
 from .device import SerialDevice
 
 __all__ = ["SerialSmartGlove", "SMART_GLOVE_RATE_HZ"]
 
 logger = logging.getLogger(__name__)
 
-SMART_GLOVE_RATE_HZ = 50.0   # the reference firmware's rate; not stated in the paper
 
 
 class SerialSmartGlove(SerialDevice, SmartGloveSource):

@@ -14,12 +14,13 @@ from typing import Any
 from ..base import GloveActuator, SampleBlock
 from ..errors import DeviceIOError
 from ..safety import GloveLimits, WireStep
+from ..stream_facts import SOFT_GLOVE_FSR_RATE_HZ
 from .device import SerialDevice
 from .lineproto import LineProtocolError
 
 __all__ = ["SerialSoftGlove", "FSR_RATE_HZ"]
 
-FSR_RATE_HZ = 2.0    # paper 000: "FSR data ... at the rate of 2 Hz"
+FSR_RATE_HZ = SOFT_GLOVE_FSR_RATE_HZ   # paper 000: "FSR data ... at the rate of 2 Hz"
 
 
 class SerialSoftGlove(SerialDevice, GloveActuator):

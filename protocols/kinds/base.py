@@ -75,6 +75,14 @@ class TrialKind(ABC):
         self.spec = self.spec_model.model_validate(ctx.entry.spec)
 
     @classmethod
+    def planned_s(cls, spec: Any, protocol: Protocol) -> float:
+        """The session time (s) a trial of this kind is planned to take, for the estimate of
+        the time a run has left: its phases as the protocol sets them, and the waits that
+        depend on the subject (reaching a target, a hand-over) at their limit. The default
+        is the spec's ``duration_s`` (0 without one)."""
+        return float(getattr(spec, "duration_s", 0.0) or 0.0)
+
+    @classmethod
     def check(cls, spec: Any, protocol: Protocol, block: Block, key: str) -> Iterator[str]:
         """Problems of the trial ``spec`` (at key path ``key``, e.g. ``blocks[0].trials[1]``)
         within ``protocol`` and its ``block``: each a message starting with the key path of

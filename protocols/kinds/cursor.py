@@ -129,6 +129,11 @@ class ScreenGuidedCalibrationKind(TrialKind):
     """
 
     name = "screen-guided-calibration"
+
+    @classmethod
+    def planned_s(cls, spec: Any, protocol: Any) -> float:
+        return (spec.repetitions * len(MOVEMENTS) * (spec.rest_s + 2 * spec.ramp_s + spec.hold_s)
+                + spec.rest_s)
     spec_model = ScreenGuidedCalibrationTrial
     measurement = False
 
@@ -324,6 +329,11 @@ class ReachTargetKind(TrialKind):
     """
 
     name = "reach-target"
+
+    @classmethod
+    def planned_s(cls, spec: Any, protocol: Any) -> float:
+        n = len(spec.angles_rad) if spec.angles_rad else spec.n_targets
+        return n * (spec.timeout_s + spec.rest_s)
     spec_model = ReachTargetTrial
     metrics = {
         "acquisition-rate": Metric(("acquired",), "target acquired within the timeout (0/1)"),
@@ -403,6 +413,10 @@ class HoldPostureKind(TrialKind):
     origin; ``settle_s`` after the posture is taken, ``duration_s`` are measured."""
 
     name = "hold-posture"
+
+    @classmethod
+    def planned_s(cls, spec: Any, protocol: Any) -> float:
+        return spec.settle_s + spec.duration_s
     spec_model = HoldPostureTrial
     metrics = {
         "hold-distance": Metric(("mean_distance", "max_distance"),

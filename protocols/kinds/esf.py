@@ -36,7 +36,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterator
-from typing import Literal
+from typing import Any, Literal
 
 from pydantic import model_validator
 
@@ -174,6 +174,10 @@ class EsfGraspKind(TrialKind):
     """One grasp of one object under NESF, WESF or WVM; one result row (see the module)."""
 
     name = "esf-grasp"
+
+    @classmethod
+    def planned_s(cls, spec: Any, protocol: Any) -> float:
+        return spec.slot_s
     spec_model = EsfGraspTrial
     metrics = {
         "success-ratio": Metric(("success", "outcome", "slip_after_s"),

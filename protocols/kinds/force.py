@@ -58,6 +58,10 @@ class SynergyCalibrationKind(TrialKind):
     synergy decoder on its envelope and save it with the session."""
 
     name = "synergy-calibration"
+
+    @classmethod
+    def planned_s(cls, spec: Any, protocol: Any) -> float:
+        return spec.cycles * (2 * spec.rest_s + spec.open_s + spec.close_s) + spec.rest_s
     spec_model = SynergyCalibrationTrial
     measurement = False
 
@@ -149,6 +153,11 @@ class TrackForceLevelsKind(TrialKind):
     """
 
     name = "track-force-levels"
+
+    @classmethod
+    def planned_s(cls, spec: Any, protocol: Any) -> float:
+        return (len(spec.levels_n) * spec.level_duration_s + spec.grasp_timeout_s
+                + spec.release_timeout_s)
     spec_model = TrackForceLevelsTrial
     metrics = {
         "settling-time": Metric(("settled", "settling_time_s"),

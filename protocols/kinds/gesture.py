@@ -152,6 +152,11 @@ class GestureCalibrationKind(TrialKind):
     """Record each gesture ``repetitions`` times, fit the ELM, save it with the session."""
 
     name = "gesture-calibration"
+
+    @classmethod
+    def planned_s(cls, spec: Any, protocol: Any) -> float:
+        n = len(protocol.gesture.gestures) if getattr(protocol, "gesture", None) else 0
+        return spec.repetitions * n * (spec.settle_s + spec.record_s + spec.rest_s)
     spec_model = GestureCalibrationTrial
     measurement = False
 
@@ -235,6 +240,10 @@ class GestureKind(TrialKind):
     """One prompted gesture, classified over the hold window; the result drives the gripper."""
 
     name = "gesture"
+
+    @classmethod
+    def planned_s(cls, spec: Any, protocol: Any) -> float:
+        return spec.settle_s + spec.hold_s + spec.rest_s
     spec_model = GestureTrial
     metrics = {
         "accuracy": Metric(("predicted", "predicted_label", "correct", "sample_accuracy",

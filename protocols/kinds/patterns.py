@@ -182,6 +182,10 @@ class MotionPatternCalibrationKind(TrialKind):
     """
 
     name = "motion-pattern-calibration"
+
+    @classmethod
+    def planned_s(cls, spec: Any, protocol: Any) -> float:
+        return len(spec.patterns) * (spec.prepare_s + spec.record_s)
     spec_model = MotionPatternCalibrationTrial
     measurement = False
 

@@ -13,6 +13,7 @@ from pydantic import Field, model_validator
 from ..bounds import MAX_ITEMS
 from .base import (FINGERS, Channels, Count, Finger, Frozen, NonNegativeSeconds, PositiveFloat,
                    RateHz, Seconds)
+from .metadata import EmgRecording, SensorRecording
 
 __all__ = ["EmgRole", "HandRole", "VibrotactileRole", "GloveRole", "ImuRole", "DisplayRole",
            "SmartGloveRole", "GripperRole", "StimulatorRole", "ProstheticHandRole",
@@ -25,6 +26,8 @@ class EmgRole(Frozen):
     rate_hz: RateHz
     channel_labels: list[str] | None = None
     units: Literal["V", "normalised", "int8"] = "V"
+    #: electrodes, amplifier and physical units (:class:`.metadata.EmgRecording`)
+    recording: EmgRecording | None = None
 
     @model_validator(mode="after")
     def _labels_match(self) -> "EmgRole":
@@ -33,6 +36,19 @@ class EmgRole(Frozen):
                 f"channel_labels has {len(self.channel_labels)} entries but channels = "
                 f"{self.channels}; expected one label per channel"
             )
+        rec = self.recording
+        if rec is not None:
+            muscles = rec.target_muscles
+            if muscles is not None and len(muscles) != self.channels:
+                raise ValueError(f"recording.target_muscles has {len(muscles)} entries but "
+                                 f"channels = {self.channels}; expected one muscle per channel")
+            if self.units == "V" and rec.gain is not None:
+                raise ValueError(f"recording.gain = {rec.gain:g}: the role stores volts "
+                                 "(units = \"V\"), so there is no gain to apply; remove gain")
+            if self.units != "V" and rec.gain is None:
+                raise ValueError(f"recording.gain is missing: the role stores {self.units!r} "
+                                 f"values; give the {rec.units} per stored value (and "
+                                 "gain_source, where the figure comes from)")
         return self
 
 
@@ -43,6 +59,7 @@ class HandRole(Frozen):
     force_sensors: list[Finger] = Field(default_factory=list)
     force_axes: Literal[1, 3] = 3
     force_rate_hz: RateHz = 100.0
+    recording: SensorRecording | None = None
 
 
 class VibrotactileRole(Frozen):
@@ -60,6 +77,7 @@ class GloveRole(Frozen):
         default_factory=lambda: ["thumb", "index", "middle"], min_length=1)
     fsr_range_n: PositiveFloat = 20.0
     fsr_rate_hz: RateHz = 2.0
+    recording: SensorRecording | None = None
 
 
 class ImuRole(Frozen):
@@ -68,11 +86,26 @@ class ImuRole(Frozen):
     channels: list[str] = Field(default_factory=lambda: ["qw", "qx", "qy", "qz", "ax", "ay",
                                                          "az", "gx", "gy", "gz"],
                                 max_length=MAX_ITEMS)
+    recording: SensorRecording | None = None
 
 
 class DisplayRole(Frozen):
+    """What the subject sees. ``shows`` names the widgets its page draws, each registered in
+    :data:`handlab.devices.browser.widgets.WIDGETS` (``"instruction"``, ``"countdown"``,
+    ``"cursor"``, ``"target"``, ``"activation-prompt"``, ``"error-sign"``, ``"condition"``,
+    ``"gesture"``, ``"pattern"``); empty means instruction and countdown."""
+
     kind: Literal["display"]
     shows: list[str] = Field(default_factory=list, max_length=MAX_ITEMS)
+
+    @model_validator(mode="after")
+    def _widgets(self) -> "DisplayRole":
+        from handlab.devices.browser.widgets import widget_problems
+
+        problems = widget_problems(self.shows)
+        if problems:
+            raise ValueError("; ".join(problems))
+        return self
 
 
 class SmartGloveRole(Frozen):
@@ -89,6 +122,7 @@ class SmartGloveRole(Frozen):
     fsr_finger: Literal["thumb"] = "thumb"
     fsr_adc_bits: Literal[10] = 10
     rate_hz: RateHz = 50.0
+    recording: SensorRecording | None = None
 
     @model_validator(mode="after")
     def _fingers(self) -> "SmartGloveRole":
@@ -135,6 +169,7 @@ class ProstheticHandRole(Frozen):
     kind: Literal["prosthetic-hand"]
     motors: list[Literal["thumb", "index", "others"]] = Field(
         default_factory=lambda: ["thumb", "index", "others"])
+    recording: SensorRecording | None = None
 
     @model_validator(mode="after")
     def _motors(self) -> "ProstheticHandRole":

@@ -14,7 +14,7 @@ import sqlite3
 import sys
 from collections.abc import Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
     from handlab.protocols.loader import LoadedProtocol
@@ -79,6 +79,16 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--report", type=Path, metavar="DIR",
                    help="write the analysis report to DIR when the run ends")
     r.add_argument("-q", "--quiet", action="store_true", help="no per-trial progress lines")
+    live = r.add_mutually_exclusive_group()
+    live.add_argument("--view", nargs="?", const="spawn", choices=("spawn", "serve"),
+                      help="stream the session into the rerun viewer: a viewer window on this "
+                           "machine (spawn, the default) or a web viewer served on 127.0.0.1 "
+                           "(serve)")
+    live.add_argument("--view-rrd", type=Path, metavar="OUT.rrd",
+                      help="write the live view to a rerun recording file instead")
+    r.add_argument("--kiosk", nargs="?", const="", metavar="BROWSER",
+                   help="open each browser display's page full screen on this machine when "
+                        "the devices open (Chromium or Chrome: BROWSER, or the first found)")
 
     rep = sub.add_parser("report", help="write report.html and report.md for a store")
     rep.add_argument("store", type=Path)
@@ -89,7 +99,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     e = sub.add_parser("export", help="export tidy tables and raw streams")
     e.add_argument("store", type=Path)
-    e.add_argument("--format", choices=("csv", "tsv"), default="csv")
+    e.add_argument("--format", choices=("csv", "tsv", "bids"), default="csv",
+                   help="csv/tsv: tidy tables and raw streams; bids: one BIDS dataset (EMG "
+                        "datatype, BIDS 1.11)")
     e.add_argument("--out", type=Path, required=True)
     e.add_argument("--overwrite", action="store_true", help="replace an earlier export in --out")
 
@@ -142,6 +154,20 @@ def build_parser() -> argparse.ArgumentParser:
     b = sub.add_parser("bench", help="time the real-time path of a session on simulated input")
     b.add_argument("session", type=Path)
     b.add_argument("--json", action="store_true")
+    b.add_argument("--view", action="store_true",
+                   help="also time the session with the live view logging to a recording "
+                        "file, and compare")
+
+    vw = sub.add_parser("view", help="replay stored trials into the rerun viewer, or write "
+                        "them to a recording file")
+    vw.add_argument("store", type=Path)
+    vw.add_argument("--session", metavar="ID", help="the session (needed when the store holds "
+                    "more than one)")
+    vw.add_argument("--subject", metavar="S", help="only this subject's trials")
+    vw.add_argument("--trial", type=_index, metavar="N",
+                    help="only the attempts of plan entry N (0-based, as in 'plan entry N')")
+    vw.add_argument("--rrd", type=Path, metavar="OUT.rrd",
+                    help="write a rerun recording file instead of opening the viewer")
 
     pw = sub.add_parser("power", help="power of a protocol's analyses: by simulating a "
                         "population (SESSION.toml) or from a pilot store (STORE.sqlite --pilot)")
@@ -165,6 +191,17 @@ def build_parser() -> argparse.ArgumentParser:
     pw.add_argument("--json", action="store_true",
                     help="print the power table as a JSON list on stdout")
     return p
+
+
+def _index(text: str) -> int:
+    """A plan index option: a whole number >= 0."""
+    try:
+        value = int(text)
+    except ValueError:
+        value = -1
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 0; got {text!r}")
+    return value
 
 
 def _count(text: str) -> int:
@@ -244,33 +281,89 @@ def _cmd_run(args: argparse.Namespace) -> int:
     _folder("--report", args.report)
     _check_analysis(load_session(args.session).protocol)   # before an hour of trials
     say = None if args.quiet else (lambda m: print(m, flush=True))
-    summary = run_session(args.session, store_path=args.store, seed=args.seed,
-                          resume=args.resume, progress=say)
+    kiosks = None
+    if args.kiosk is not None:          # a kiosk window on each browser display's page
+        from handlab.devices.browser.kiosk import KioskWindows
+
+        kiosks = KioskWindows(args.kiosk or None).start()
+    view = None
+    if args.view is not None or args.view_rrd is not None:
+        from handlab.sessions.live_view import LiveView, open_target
+
+        loaded = load_session(args.session)
+        target, viewer = open_target(loaded.model.session.id, mode=args.view, rrd=args.view_rrd,
+                                     option="--view-rrd")
+        try:
+            view = LiveView(target, viewer=viewer, roles=loaded.protocol.model.roles).start()
+        except BaseException:
+            if viewer is not None and viewer.owned:
+                viewer.stop()
+            raise
+        if viewer is not None and viewer.web_url:
+            print(f"live view: open {viewer.web_url} (or: rerun --connect {viewer.grpc_url})",
+                  flush=True)
+    status = _run_status(args.quiet)
+    try:
+        summary = run_session(args.session, store_path=args.store, seed=args.seed,
+                              resume=args.resume, progress=say, view=view,
+                              status_factory=status)
+    finally:
+        if kiosks is not None:
+            kiosks.close()
+        if view is not None:
+            st = view.close()
+            print(f"live view: {st['logged_samples']} samples, {st['logged_events']} events "
+                  f"sent; {st['dropped_samples']} samples dropped"
+                  + (f"; recording: {args.view_rrd}" if args.view_rrd else ""), flush=True)
+            if view.sink_error:
+                print(f"live view: the recording is incomplete: {view.sink_error} (the store "
+                      "has every trial)", file=sys.stderr)
     print(f"session '{summary.session}': {summary.completed}/{summary.planned} plan entries "
           f"completed, {summary.failed} failed attempts, {summary.skipped} skipped; "
           f"{summary.simulated_s:.0f} s of session time; store: {summary.store}")
     if args.report is not None:
         from handlab.analysis.report import write_report
 
-        path = write_report(summary.store, args.report)
+        path = write_report(summary.store, args.report, progress=True)
         print(f"report: {path}")
     return 0 if summary.skipped == 0 else 1
+
+
+def _run_status(quiet: bool) -> Any:
+    """The live status of ``handlab run``: on a terminal, one status line (also with -q, which
+    then leaves out the trial lines); otherwise a plain line per trial with the same facts
+    (none with -q)."""
+    tty = sys.stdout.isatty()
+    if quiet and not tty:
+        return None
+    from handlab.sessions.progress import RunProgress
+
+    def make(plan: Any, done: set[int], protocol: Any, *, simulated_clock: bool) -> Any:
+        return RunProgress(plan, done, protocol, simulated_clock=simulated_clock, live=tty,
+                           trial_lines=not quiet)
+
+    return make
 
 
 def _cmd_report(args: argparse.Namespace) -> int:
     from handlab.analysis.report import write_report
 
     _folder("--out", args.out)
-    print(f"report: {write_report(args.store, args.out, sections=args.sections)}")
+    print(f"report: {write_report(args.store, args.out, sections=args.sections, progress=True)}")
     return 0
 
 
 def _cmd_export(args: argparse.Namespace) -> int:
-    from handlab.analysis.export import export_csv
-
     _folder("--out", args.out)
-    files = export_csv(args.store, args.out, sep="\t" if args.format == "tsv" else ",",
-                       overwrite=args.overwrite)
+    if args.format == "bids":
+        from handlab.analysis.bids import export_bids
+
+        files = export_bids(args.store, args.out, overwrite=args.overwrite, progress=True)
+    else:
+        from handlab.analysis.export import export_csv
+
+        files = export_csv(args.store, args.out, sep="\t" if args.format == "tsv" else ",",
+                           overwrite=args.overwrite, progress=True)
     print(f"exported {len(files)} files to {args.out}")
     return 0
 
@@ -410,12 +503,33 @@ def _cmd_devices_check(args: argparse.Namespace) -> int:
 def _cmd_bench(args: argparse.Namespace) -> int:
     from handlab.sessions.bench import bench_session
 
-    res = bench_session(args.session)
+    res = bench_session(args.session, view=args.view)
     if args.json:
         print(json.dumps(res, indent=2))
     else:
         for k, val in res.items():
             print(f"{k}: {val:.4g}" if isinstance(val, float) else f"{k}: {val}")
+    return 0
+
+
+def _cmd_view(args: argparse.Namespace) -> int:
+    from handlab.sessions.live_view import open_recording, replay_store
+
+    rec, _viewer = open_recording(args.store.stem, mode=None if args.rrd else "spawn",
+                                  rrd=args.rrd)
+    try:
+        res = replay_store(args.store, rec, session=args.session, subject=args.subject,
+                           trial=args.trial)
+    except BaseException:
+        rec.disconnect()
+        if args.rrd is not None:        # nothing useful in it: do not leave a stub behind
+            args.rrd.unlink(missing_ok=True)
+        raise
+    rec.flush()
+    rec.disconnect()
+    where = f"recording: {args.rrd}" if args.rrd else "sent to the viewer"
+    print(f"{res['attempts']} attempts, {res['samples']} samples, {res['events']} events; "
+          f"{where}")
     return 0
 
 
@@ -441,7 +555,7 @@ def _cmd_backup(args: argparse.Namespace) -> int:
 _COMMANDS = {"validate": _cmd_validate, "run": _cmd_run, "report": _cmd_report,
              "export": _cmd_export, "stats": _cmd_stats, "bench": _cmd_bench,
              "datasets": _cmd_datasets, "devices": _cmd_devices, "verify": _cmd_verify,
-             "backup": _cmd_backup}
+             "backup": _cmd_backup, "view": _cmd_view}
 
 def _cmd_power(args: argparse.Namespace) -> int:
     from handlab.protocols.errors import ProtocolError

@@ -402,7 +402,8 @@ def test_export_writes_tables_and_streams_reproducibly(small_store: Path, export
     export_csv(small_store, tmp_path)
     a, b = _all_files(folder), _all_files(tmp_path)
     assert sorted(a) == sorted([MANIFEST] + [p.relative_to(folder).as_posix() for p in files])
-    assert len(a) == 1 + 2 + 12 * 4
+    # manifest, trials, attempts, events, the session's three texts, 48 streams + sidecars
+    assert len(a) == 1 + 2 + 1 + 3 + 12 * 4 * 2
     assert a == b                           # byte for byte, .csv.gz and the manifest included
     lines = a["trials.csv"].decode().splitlines()
     assert lines[0].split(",") == EXPECTED_TRIAL_COLUMNS
@@ -419,7 +420,8 @@ def test_export_writes_tables_and_streams_reproducibly(small_store: Path, export
     assert attempts[attempts["status"] == "aborted"]["reason"].tolist() == [
         "runner stopped during the trial"]
     # the rerun (attempt 2) of the aborted plan entry has streams, the aborted attempt none
-    rerun = [k for k in a if k.startswith(f"streams/{SESSION}/sim-02/010-")]
+    rerun = [k for k in a if k.startswith(f"streams/{SESSION}/sim-02/010-")
+             and k.endswith(".csv.gz")]
     assert sorted(rerun) == [f"streams/{SESSION}/sim-02/010-2-track-force-levels-{s}.csv.gz"
                              for s in ("control", "emg", "fingertip_force", "vibration")]
     gz = a[f"streams/{SESSION}/sim-01/001-1-track-force-levels-emg.csv.gz"]
@@ -462,10 +464,12 @@ def test_export_refuses_to_overwrite_unless_asked(small_store: Path, tmp_path: P
 def test_export_tsv(small_store: Path, tmp_path: Path) -> None:
     files = export_csv(small_store, tmp_path, sep="\t")
     assert files[0].name == "trials.tsv" and files[1].name == "attempts.tsv"
-    assert all(p.name.endswith(".tsv.gz") for p in files[2:])
+    assert files[2].name == "events.tsv"
+    streams = [p for p in files if "streams" in p.parts]
+    assert all(p.name.endswith((".tsv.gz", ".json")) for p in streams)
     header = (tmp_path / "trials.tsv").read_text().splitlines()[0]
     assert header.split("\t") == EXPECTED_TRIAL_COLUMNS
-    with gzip.open(files[2], "rt") as fh:
+    with gzip.open(next(p for p in streams if p.name.endswith(".tsv.gz")), "rt") as fh:
         assert fh.readline().startswith("t_s\t")
 
 

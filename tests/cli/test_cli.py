@@ -24,6 +24,8 @@ from handlab.cli import main
 from handlab.protocols import LIBRARY_DIR
 from handlab.sessions import EXAMPLES_DIR
 
+from ..fakes.output import without_progress
+
 STATS_REF = Path(__file__).resolve().parents[1] / "data" / "stats_reference"
 ANOVA_KEYS = ["effect", "F", "df1", "df2", "p_unc", "eps_gg", "p_gg", "eps_hf", "p_hf",
               "mauchly_w", "mauchly_chi2", "mauchly_df", "mauchly_p"]
@@ -138,7 +140,7 @@ def test_run_existing_session(capsys, run_store):
 def test_stats_anova_json_matches_r(capsys, case):
     status, out, err = cli(capsys, "stats", "anova", STATS_REF / f"{case}.csv", *ANOVA_ARGS,
                            "--json")
-    assert (status, err) == (0, "")
+    assert (status, without_progress(err)) == (0, "")
     doc = json.loads(out)
     ref = pd.read_csv(STATS_REF / f"{case}_R.csv")
     assert doc["n_subjects"] == ref["n_subjects"].iloc[0]
@@ -198,7 +200,7 @@ def test_stats_missing_cell_message_names_the_cli_option(capsys, tmp_path):
 def test_stats_listwise_reports_the_excluded_subject(capsys, tmp_path):
     path = _drop_row(tmp_path, "S3", "box", 0.4)
     status, out, err = cli(capsys, "stats", "anova", path, *ANOVA_ARGS, "--listwise", "--json")
-    assert (status, err) == (0, "")
+    assert (status, without_progress(err)) == (0, "")
     doc = json.loads(out)
     assert doc["excluded_subjects"] == ["S3"] and doc["n_subjects"] == 7
     assert any("excluded 1 of 8 subjects" in n and "S3" in n for n in doc["notes"])
@@ -230,7 +232,7 @@ def test_stats_aggregate_combines_duplicates_and_says_so(capsys, tmp_path, how):
     pd.concat([data, data]).to_csv(path, index=False)
     status, out, err = cli(capsys, "stats", "anova", path, *ANOVA_ARGS, "--aggregate", how,
                            "--json")
-    assert (status, err) == (0, "")
+    assert (status, without_progress(err)) == (0, "")
     doc = json.loads(out)
     assert doc["aggregate"] == how
     assert any("72 subject x cell combinations had several rows" in n for n in doc["notes"])
@@ -271,7 +273,7 @@ def test_export_refuses_an_earlier_export_unless_overwrite(capsys, run_store, tm
     _, store = run_store
     out_dir = tmp_path / "export"
     status, out, err = cli(capsys, "export", store, "--out", out_dir)
-    assert status == 0 and err == "" and out.startswith("exported ")
+    assert status == 0 and without_progress(err) == "" and out.startswith("exported ")
     first = (out_dir / "trials.csv").read_bytes()
     assert first.count(b"\n") == 1 + 2 * 3 * 3
 
@@ -280,7 +282,7 @@ def test_export_refuses_an_earlier_export_unless_overwrite(capsys, run_store, tm
     assert_clean_error(err, repr(str(out_dir)), "already holds a finished export", "--overwrite")
 
     status, out, err = cli(capsys, "export", store, "--out", out_dir, "--overwrite")
-    assert status == 0 and err == ""
+    assert status == 0 and without_progress(err) == ""
     assert (out_dir / "trials.csv").read_bytes() == first
 
 
@@ -290,7 +292,8 @@ def test_report(capsys, run_store, tmp_path):
     _, store = run_store
     out_dir = tmp_path / "report"
     status, out, err = cli(capsys, "report", store, "--out", out_dir)
-    assert (status, out, err) == (0, f"report: {out_dir / 'report.html'}\n", "")
+    assert (status, out, without_progress(err)) == (
+        0, f"report: {out_dir / 'report.html'}\n", "")
     html = (out_dir / "report.html").read_text()
     assert "short-run" in html and "force-level-tracking" in html
     assert (out_dir / "report.md").is_file()
@@ -325,7 +328,7 @@ def test_console_script_exit_status(tmp_path, short_session, ok):
                          text=True, timeout=120, cwd=tmp_path)
     if ok:
         assert res.returncode == 0 and res.stdout.startswith("ok: protocol 'force-level-tracking'")
-        assert res.stderr == ""
+        assert without_progress(res.stderr) == ""
     else:
         assert res.returncode == 2 and res.stdout == ""
         assert_clean_error(res.stderr, f"{path}: controller.gama: unknown key 'gama'")

@@ -150,7 +150,7 @@ def test_a_session_script_binds_emg_and_imu_to_one_board(tmp_path: Path) -> None
         [devices]
         emg = { driver = "brainflow", board = "synthetic", channels = [0, "C3"] }
         imu = { driver = "brainflow", board = "synthetic" }
-        screen = { driver = "simulated" }
+        screen = { driver = "browser" }
         """))
     loaded = load_session(path)
     rig = SessionRig(loaded.protocol.model, dict(loaded.model.devices), 0,
@@ -159,7 +159,7 @@ def test_a_session_script_binds_emg_and_imu_to_one_board(tmp_path: Path) -> None
     assert isinstance(emg, BrainflowEmg) and isinstance(imu, BrainflowImu)
     assert emg.board is imu.board                     # one BrainFlow session
     assert emg._rows == [1, 2]
-    assert set(rig.watched) == {"emg", "imu"}
+    assert set(rig.watched) == {"emg", "imu", "screen"}   # the subject's page too
     rig.clock = WallClock()
     rig.open()
     try:

@@ -306,7 +306,7 @@ def _session(folder: Path, emg: str) -> Path:
         ids = ["P01"]
         [devices]
         emg = {emg}
-        screen = {{ driver = "simulated" }}
+        screen = {{ driver = "browser" }}
         """))
     return path
 

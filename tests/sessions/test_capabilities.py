@@ -8,7 +8,9 @@ from pathlib import Path
 import pytest
 
 from handlab.devices.brainflow_board import BRAINFLOW_CAPABILITY, BrainflowEmg, BrainflowImu
+from handlab.cli import main
 from handlab.devices.lsl import LSL_CAPABILITY, LslEmg, LslImu, LslSmartGlove
+from handlab.protocols.errors import ProtocolError
 from handlab.sessions.capabilities import FROM_DEVICE, capability_of, capability_problems
 from handlab.sessions.schema import load_session
 
@@ -21,7 +23,7 @@ kind = "emg"
 """
 
 
-def _loaded(folder: Path, emg_role: str, binding: str):
+def _session(folder: Path, emg_role: str, binding: str) -> Path:
     (folder / "protocol.toml").write_text(recording_protocol("capability-check", "A recording",
                                                          ROLES.format(emg=emg_role)))
     path = folder / "session.toml"
@@ -34,14 +36,27 @@ def _loaded(folder: Path, emg_role: str, binding: str):
         ids = ["P01"]
         [devices]
         emg = {binding}
-        screen = {{ driver = "simulated" }}
+        screen = {{ driver = "browser" }}
         """))
-    return load_session(path)
+    return path
+
+
+def _problems(folder: Path, emg_role: str, binding: str) -> list[str]:
+    """What loading the session refuses, one problem per line (none when it loads, and then
+    :func:`capability_problems` of the loaded session must agree)."""
+    path = _session(folder, emg_role, binding)
+    try:
+        loaded = load_session(path)
+    except ProtocolError as exc:
+        head, *lines = str(exc).split("\n")
+        assert head.startswith(f"{path}: the devices bound cannot serve the protocol's roles")
+        return [line.strip() for line in lines]
+    assert capability_problems(loaded) == []
+    return []
 
 
 def test_a_myo_cannot_serve_a_two_channel_kilohertz_emg_role(tmp_path: Path) -> None:
-    loaded = _loaded(tmp_path, "channels = 2\nrate_hz = 1000", '{ driver = "myo" }')
-    assert capability_problems(loaded) == [
+    assert _problems(tmp_path, "channels = 2\nrate_hz = 1000", '{ driver = "myo" }') == [
         "devices.emg: driver 'myo' offers 8 channels; protocol role 'emg' (emg) requires 2 "
         "channels: bind a driver that serves them (lsl or brainflow, checked at open) or change "
         "the role's channels",
@@ -64,7 +79,7 @@ def test_a_myo_cannot_serve_a_two_channel_kilohertz_emg_role(tmp_path: Path) -> 
 ])
 def test_bindings_that_can_serve_their_role_have_no_problem(tmp_path: Path, role: str,
                                                             binding: str) -> None:
-    assert capability_problems(_loaded(tmp_path, role, binding)) == []
+    assert _problems(tmp_path, role, binding) == []
 
 
 @pytest.mark.parametrize("role, binding, expected", [
@@ -83,7 +98,7 @@ def test_bindings_that_can_serve_their_role_have_no_problem(tmp_path: Path, role
 ])
 def test_bindings_that_cannot_serve_their_role_are_named(tmp_path: Path, role: str,
                                                          binding: str, expected) -> None:
-    assert capability_problems(_loaded(tmp_path, role, binding)) == expected
+    assert _problems(tmp_path, role, binding) == expected
 
 
 def test_every_real_input_driver_declares_a_capability() -> None:
@@ -99,3 +114,34 @@ def test_every_real_input_driver_declares_a_capability() -> None:
     assert capability_of("smart-glove")["by_kind"]["smart-glove"]["rates_hz"] == (50.0,)
     assert capability_of("soft-glove")["by_kind"]["glove"]["rates_hz"] == (2.0,)
     assert capability_of("stimulator") is None           # an actuator: nothing to serve
+
+
+def test_validate_refuses_a_binding_that_cannot_serve_its_role(tmp_path: Path, capsys) -> None:
+    path = _session(tmp_path, "channels = 2\nrate_hz = 1000", '{ driver = "myo" }')
+    assert main(["validate", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert "(3 problems)" in err
+    assert "devices.emg: driver 'myo' offers 8 channels; protocol role 'emg' (emg) requires 2" \
+        in err
+    assert main(["run", str(path), "--store", str(tmp_path / "s.sqlite")]) == 2
+    assert not (tmp_path / "s.sqlite").exists()          # refused before anything was written
+
+
+def test_validate_needs_no_device_library(tmp_path: Path) -> None:
+    """The facts validate checks come from a module that imports neither numpy nor a device
+    library, so a session with real drivers validates as fast as a dry run."""
+    import subprocess
+    import sys
+
+    path = _session(tmp_path, "channels = 8\nrate_hz = 200\nunits = \"int8\"",
+                    '{ driver = "myo" }')
+    code = ("import contextlib, io, sys\nfrom handlab.cli import main\n"
+            "with contextlib.redirect_stdout(io.StringIO()):\n"
+            f"    assert main(['validate', {str(path)!r}]) == 0\n"
+            "bad = [m for m in ('numpy', 'bleak', 'serial', 'pylsl', 'brainflow') "
+            "if m in sys.modules]\n"
+            "print(bad)\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout == "[]\n"

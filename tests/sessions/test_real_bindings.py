@@ -23,6 +23,7 @@ from handlab.sessions.schema import load_session
 from handlab.sessions.store import StoreReader
 
 from ..fakes.fake_myo import FakeAir, FakeMyo
+from ..fakes.page import AutoPage, browser_screen, free_port
 
 ADDRESS = "D4:0A:1E:00:00:01"
 
@@ -91,7 +92,7 @@ def test_a_real_armband_binding_validates_and_shares_one_connection(tmp_path: Pa
     path = _session(tmp_path, f"""\
         emg = {{ driver = "myo", address = "{ADDRESS}" }}
         imu = {{ driver = "myo", address = "{ADDRESS}", silence_s = 0.4 }}
-        screen = {{ driver = "simulated" }}
+        screen = {{ driver = "browser" }}
         """)
     loaded = load_session(path)
     assert not loaded.all_simulated
@@ -107,7 +108,9 @@ def test_a_real_armband_binding_validates_and_shares_one_connection(tmp_path: Pa
     assert (emg.role, imu.role) == ("emg", "imu")
     assert rig.watched["emg"][1] == pytest.approx(0.25)   # 5 periods of 200 Hz -> 0.25 s floor
     assert rig.watched["imu"][1] == pytest.approx(0.4)
-    assert "screen" not in rig.watched
+    # the subject's page is watched too: its limit is the binding's ack_timeout_s (1 s)
+    assert set(rig.watched) == {"emg", "imu", "screen"}
+    assert rig.watched["screen"][1] == pytest.approx(1.0)
 
 
 @pytest.mark.parametrize("devices, expected", [
@@ -187,7 +190,7 @@ def test_armband_dropping_mid_trial_fails_the_trial_safely_and_the_session_conti
     path = _session(tmp_path, f"""\
         emg = {{ driver = "myo", address = "{ADDRESS}", connect_timeout_s = 5 }}
         imu = {{ driver = "myo", address = "{ADDRESS}" }}
-        screen = {{ driver = "simulated" }}
+        {browser_screen(port := free_port())}
         """)
     myo = FakeMyo(ADDRESS, speed=1.0, seed=3)
     myo.drop_link_at_s = 1.5      # armband time: during the first recording
@@ -210,7 +213,8 @@ def test_armband_dropping_mid_trial_fails_the_trial_safely_and_the_session_conti
         return prompters[0]
 
     store = tmp_path / "s.sqlite"
-    summary = run_session(path, store_path=store, prompter_factory=factory)
+    with AutoPage(port):                           # the subject looks at the screen
+        summary = run_session(path, store_path=store, prompter_factory=factory)
 
     assert len(prompters[0].failures) == 1
     assert re.match(r"watchdog: input '(emg|imu)' \(myo-ble\) delivered no data for [0-9.]+ s "
@@ -240,34 +244,37 @@ def test_devices_check_measures_a_streaming_armband(tmp_path: Path,
     path = _session(tmp_path, f"""\
         emg = {{ driver = "myo", address = "{ADDRESS}" }}
         imu = {{ driver = "myo", address = "{ADDRESS}" }}
-        screen = {{ driver = "simulated" }}
+        {browser_screen(port := free_port())}
         """)
     air = FakeAir(FakeMyo(ADDRESS, speed=1.0, battery_percent=64))
     monkeypatch.setitem(drivers.BLE_BACKENDS, "client", air.client_backend)
     monkeypatch.setitem(drivers.BLE_BACKENDS, "scanner", air.scanner_backend)
-    res = check_session_devices(path, seconds=1.0)
+    with AutoPage(port):
+        res = check_session_devices(path, seconds=1.0)
     emg, imu = res["devices"]["emg"], res["devices"]["imu"]
     assert res["ok"], res
     assert emg["nominal_hz"] == 200 and 170 < emg["rate_hz"] < 230
     assert imu["nominal_hz"] == 50 and 40 < imu["rate_hz"] < 60
     assert emg["gaps"] == 0 and emg["battery_percent"] == 64
-    assert res["devices"]["screen"] == {"driver": "simulated", "kind": "display", "ok": True,
-                                        "simulated": True}
+    screen = res["devices"]["screen"]
+    assert screen["driver"] == "browser" and screen["ok"] and screen["connected"], screen
+    assert screen["painted"] == screen["updates"] > 0
 
 
 def test_devices_check_without_bluetooth_names_the_role_and_reason(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     from handlab.sessions.device_check import check_session_devices
 
-    path = _session(tmp_path, """\
-        emg = { driver = "myo", scan_timeout_s = 0.3 }
-        imu = { driver = "myo", scan_timeout_s = 0.3 }
-        screen = { driver = "simulated" }
+    path = _session(tmp_path, f"""\
+        emg = {{ driver = "myo", scan_timeout_s = 0.3 }}
+        imu = {{ driver = "myo", scan_timeout_s = 0.3 }}
+        {browser_screen(port := free_port())}
         """)
     air = FakeAir(adapter_error=FileNotFoundError(2, "No such file or directory"))
     monkeypatch.setitem(drivers.BLE_BACKENDS, "client", air.client_backend)
     monkeypatch.setitem(drivers.BLE_BACKENDS, "scanner", air.scanner_backend)
-    res = check_session_devices(path, seconds=0.5)
+    with AutoPage(port):
+        res = check_session_devices(path, seconds=0.5)
     assert not res["ok"]
     for role in ("emg", "imu"):
         assert res["devices"][role]["problem"].startswith("cannot be opened: ")
@@ -383,7 +390,7 @@ def test_a_real_armband_with_a_simulated_glove_for_a_real_subject(
     path = short_session.library(tmp_path / "mixed.toml", "aan-grasp", f"""\
         emg = {{ driver = "myo", address = "{ADDRESS}" }}
         glove = {{ driver = "simulated", limits = {{ max_finger_force_n = 6 }} }}
-        screen = {{ driver = "simulated" }}
+        {browser_screen(port := free_port())}
         """, subject="P07", simulated=False)
     air = FakeAir(FakeMyo(ADDRESS, speed=1.0))
     monkeypatch.setitem(drivers.BLE_BACKENDS, "client", air.client_backend)
@@ -393,7 +400,9 @@ def test_a_real_armband_with_a_simulated_glove_for_a_real_subject(
                      safety=loaded.model.safety, real_subjects=True)
     rig.clock = WallClock()
     rig.open()
+    page = AutoPage(port).__enter__()
     try:
+        assert rig.wait_for_inputs(timeout_s=5.0) == []   # the page is looking
         rig.start_attempt(None, 0, 0, rig.now())          # a real subject: no profile
         assert isinstance(rig.holder.world, GloveWorld)
         assert rig.devices["glove"].command_forces([20.0, 1.0, 1.0]) == [6.0, 1.0, 1.0]
@@ -406,6 +415,7 @@ def test_a_real_armband_with_a_simulated_glove_for_a_real_subject(
         assert n >= 100                                  # the real armband streams
         rig.check_inputs()                               # and is not silent
     finally:
+        page.close()
         rig.close()
 
 
@@ -414,18 +424,19 @@ def test_devices_check_command_line_without_bluetooth(tmp_path: Path,
                                                      capsys: pytest.CaptureFixture) -> None:
     from handlab.cli import main
 
-    path = _session(tmp_path, """\
-        emg = { driver = "myo", scan_timeout_s = 0.3 }
-        imu = { driver = "myo", scan_timeout_s = 0.3 }
-        screen = { driver = "simulated" }
+    path = _session(tmp_path, f"""\
+        emg = {{ driver = "myo", scan_timeout_s = 0.3 }}
+        imu = {{ driver = "myo", scan_timeout_s = 0.3 }}
+        {browser_screen(port := free_port())}
         """)
     air = FakeAir(adapter_error=FileNotFoundError(2, "No such file or directory"))
     monkeypatch.setitem(drivers.BLE_BACKENDS, "client", air.client_backend)
     monkeypatch.setitem(drivers.BLE_BACKENDS, "scanner", air.scanner_backend)
-    assert main(["devices", "check", str(path), "--seconds", "0.5"]) == 1
+    with AutoPage(port):
+        assert main(["devices", "check", str(path), "--seconds", "0.5"]) == 1
     out = capsys.readouterr().out
     assert "emg (emg, driver myo): PROBLEM: cannot be opened: " in out
-    assert "screen (display, driver simulated): simulated, nothing to check" in out
+    assert "screen (display, driver browser): " in out
     assert out.rstrip().endswith("some devices have problems (see above)")
 
 
@@ -456,6 +467,12 @@ def test_run_with_an_unplugged_device_is_one_message_and_closes_what_it_opened(
     from handlab.devices.serial.emulators import VibroMotorEmulator
     from handlab.cli import main
 
+    # the reference hand firmware streams its forces at 50 Hz: a copy of the protocol asks for
+    # that rate (the library's 100 Hz is refused before any device opens)
+    protocol = tmp_path / "force-level-tracking.toml"
+    protocol.write_text(short_session.replace_once(
+        (short_session.library_dir / "force-level-tracking.toml").read_text(),
+        "force_rate_hz = 100", "force_rate_hz = 50"))
     emu = VibroMotorEmulator().start_pty()
     try:
         path = short_session.library(tmp_path / "unplugged.toml", "force-level-tracking", f"""\
@@ -464,6 +481,9 @@ def test_run_with_an_unplugged_device_is_one_message_and_closes_what_it_opened(
             hand = {{ driver = "serial-hand", port = "/dev/ttyHANDLAB7" }}
             screen = {{ driver = "simulated" }}
             """)
+        path.write_text(short_session.replace_once(
+            path.read_text(), str(short_session.library_dir / "force-level-tracking.toml"),
+            str(protocol)))
         store = tmp_path / "s.sqlite"
         assert main(["run", str(path), "--store", str(store), "-q"]) == 1
         err = capsys.readouterr().err
@@ -531,7 +551,7 @@ def test_the_driver_names_of_session_scripts_are_the_registered_drivers() -> Non
 
     serial_names = set(typing.get_args(SerialBinding.model_fields["driver"].annotation))
     assert serial_names == set(DRIVERS)
-    assert set(DRIVER_ROLES) == serial_names | {"myo", "lsl", "brainflow"}
+    assert set(DRIVER_ROLES) == serial_names | {"myo", "lsl", "brainflow", "browser"}
 
 
 def test_validate_says_what_the_session_script_changed_in_the_schedule(

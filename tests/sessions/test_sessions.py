@@ -319,7 +319,15 @@ def test_same_seed_gives_identical_exports(short_run, same_seed_run, tmp_path):
     assert a["trials.csv"] == b["trials.csv"]
     assert a["attempts.csv"] == b["attempts.csv"]
     assert a["trials.csv"].count(b"\n") == 1 + len(SUBJECTS) * len(OBJECTS) * 3
-    assert sorted(a) == sorted(b) and all(a[k] == b[k] for k in a)   # raw streams too
+    assert sorted(a) == sorted(b)
+    # every table and raw stream is identical; the session's own texts say where (the script's
+    # folder, the protocol's path) and when each run was made
+    data = [k for k in a if not k.startswith("sessions/")]
+    assert len(data) > 10 and [k for k in data if a[k] != b[k]] == []
+    assert sorted(set(a) - set(data)) == ["sessions/short-run/protocol.toml",
+                                          "sessions/short-run/session.json",
+                                          "sessions/short-run/session.toml"]
+    assert a["sessions/short-run/protocol.toml"] == b["sessions/short-run/protocol.toml"]
 
 
 def test_other_seed_gives_different_trials(short_run, other_seed_run, tmp_path):

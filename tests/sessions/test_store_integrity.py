@@ -22,6 +22,8 @@ from handlab.sessions.integrity import CHECKSUM_COLUMNS, row_checksum
 from handlab.sessions.runner import run_session
 from handlab.sessions.store import SCHEMA_VERSION, Store, StoreError, StoreReader, TrialRecord
 
+from ..fakes.output import without_progress
+
 ONE_SUBJECT = ('ids = ["sim-01", "sim-02"]', 'ids = ["sim-01"]')
 N_PLAN = 7
 
@@ -152,7 +154,7 @@ def test_verify_of_an_intact_store(run, capsys):
                               f"session 'short-run' (completed): {N_PLAN} attempts: ok",
                               "result: ok"]
     status, out, err = cli(capsys, "verify", store)
-    assert (status, err) == (0, "")
+    assert (status, without_progress(err)) == (0, "")
     assert out.splitlines() == report.lines()
 
 
@@ -205,7 +207,7 @@ def test_a_changed_value_is_found_and_named(run, tmp_path, capsys, kind, sql, it
             read(reader, att["id"])
         assert f": {trial}: {item}" in str(info.value)
     status, out, err = cli(capsys, "verify", store)
-    assert status == 1 and err == ""
+    assert status == 1 and without_progress(err) == ""
     assert f"  {trial}: {item}" in out and out.endswith(
         "result: DAMAGED; restore the store from a backup (handlab backup copies a store "
         "safely, even while a session runs)\n")
@@ -265,7 +267,7 @@ def test_a_schema_1_store_is_read_as_it_is_and_migrated_on_write(run, tmp_path, 
     assert report.lines()[1] == f"session 'short-run' (completed): {N_PLAN} attempts: readable, " \
                                 "no checksums"
     status, out, err = cli(capsys, "export", store, "--out", tmp_path / "export-v1")
-    assert (status, err) == (0, "")
+    assert (status, without_progress(err)) == (0, "")
     assert sha256(store) == before                                 # reading changed nothing
     for name in ("trials.csv", "attempts.csv"):
         assert (tmp_path / "export-v1" / name).read_bytes() == \
@@ -358,7 +360,7 @@ def test_backup_copies_the_store_and_verifies_the_copy(run, tmp_path, capsys):
     _, store = run
     dest = tmp_path / "backups" / "copy.sqlite"
     status, out, err = cli(capsys, "backup", store, dest)
-    assert (status, err) == (0, "")
+    assert (status, without_progress(err)) == (0, "")
     assert out.startswith(f"backup: {dest} (schema 2, 1 session(s), {N_PLAN} attempts, ")
     assert out.endswith(" MB), verified: ok\n")
     assert sorted(p.name for p in dest.parent.iterdir()) == ["copy.sqlite"]   # one file

@@ -25,6 +25,8 @@ from handlab.cli import main
 from handlab.sessions.store import Store, StoreError, StoreReader
 from handlab.sessions.store_lock import lock_path, read_holder
 
+from ..fakes.output import without_progress
+
 N_PLAN = 14
 TIMEOUT_S = 120.0
 POLL_S = 0.01
@@ -224,12 +226,12 @@ def test_readers_work_while_a_session_runs_and_see_committed_trials(tmp_path, sh
     capsys.readouterr()
     assert main(["verify", str(store)]) == 0           # ... and readers go on
     out, err = capsys.readouterr()
-    assert err == "" and out.endswith("result: ok\n")
+    assert without_progress(err) == "" and out.endswith("result: ok\n")
     assert main(["export", str(store), "--out", str(tmp_path / "export")]) == 0
-    assert capsys.readouterr().err == ""
+    assert without_progress(capsys.readouterr().err) == ""
     copy = tmp_path / "backup" / "copy.sqlite"
     assert main(["backup", str(store), str(copy)]) == 0
-    assert capsys.readouterr().err == ""
+    assert without_progress(capsys.readouterr().err) == ""
     running = first.poll() is None
     with StoreReader(copy) as reader:                  # a verified snapshot of the running store
         assert reader.verify().ok
