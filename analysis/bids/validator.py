@@ -89,5 +89,15 @@ def run_validator(dataset: str | Path, *, timeout_s: float = 300.0) -> Validator
     warnings = [i for i in issues if i.get("severity") == "warning"]
     summary = report.get("summary", {})
     return ValidatorResult(_group(errors), _group(warnings),
-                           str(summary.get("validatorVersion", "")),
+                           str(summary.get("validatorVersion", "") or _installed_version()),
                            str(summary.get("schemaVersion", "")))
+
+
+def _installed_version() -> str:
+    """The version of the installed ``bids-validator-deno`` (its JSON report has none)."""
+    from importlib import metadata
+
+    try:
+        return metadata.version("bids-validator-deno")
+    except metadata.PackageNotFoundError:
+        return "unknown version"

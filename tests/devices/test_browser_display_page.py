@@ -60,6 +60,45 @@ def wait_until(cond, timeout: float = 10.0, what: str = "the condition") -> None
     raise AssertionError(f"{what} did not hold within {timeout} s")
 
 
+class SessionInThread:
+    """``run_session`` on a thread of its own while the test drives the page: ``url()`` waits
+    for the page address the runner prints, ``join()`` returns the run's summary (or raises
+    what the run raised)."""
+
+    def __init__(self, session: Path, store: Path) -> None:
+        from handlab.sessions.runner import run_session
+
+        self.urls: list[str] = []
+        self.out: dict[str, Any] = {}
+
+        def say(line: str) -> None:
+            found = re.search(r"open (http://127\.0\.0\.1:\d+/) on the subject's screen", line)
+            if found:
+                self.urls.append(found.group(1))
+
+        def run() -> None:
+            try:
+                self.out["summary"] = run_session(session, store_path=store, progress=say)
+            except BaseException as exc:  # reported by the test thread
+                self.out["error"] = exc
+
+        self.thread = threading.Thread(target=run)
+        self.thread.start()
+
+    def url(self) -> str:
+        wait_until(lambda: self.urls or "error" in self.out, what="the page URL printed")
+        if "error" in self.out:
+            raise self.out["error"]
+        return self.urls[0]
+
+    def join(self, timeout_s: float) -> Any:
+        self.thread.join(timeout_s)
+        assert not self.thread.is_alive(), f"the session did not end within {timeout_s:g} s"
+        if "error" in self.out:
+            raise self.out["error"]
+        return self.out["summary"]
+
+
 @pytest.fixture(scope="module")
 def browser() -> Iterator[Any]:
     with chromium_browser() as b:
@@ -250,7 +289,6 @@ class _ClosingDisplay(BrowserDisplay):
 def test_a_page_closed_mid_trial_fails_the_trial_with_its_data(browser, short_session,
                                                                tmp_path, monkeypatch) -> None:
     from handlab.sessions.rig import SessionRig
-    from handlab.sessions.runner import run_session
     from handlab.sessions.store import StoreReader
 
     monkeypatch.setattr("handlab.devices.browser.BrowserDisplay", _ClosingDisplay)
@@ -269,26 +307,11 @@ def test_a_page_closed_mid_trial_fails_the_trial_with_its_data(browser, short_se
         ('screen = { driver = "simulated" }',
          'screen = { driver = "browser", ack_timeout_s = 3 }')])   # room for a loaded machine
     store = tmp_path / "s.sqlite"
-    out: dict[str, Any] = {}
-    urls: list[str] = []
-
-    def say(line: str) -> None:
-        found = re.search(r"open (http://127\.0\.0\.1:\d+/) on the subject's screen", line)
-        if found:
-            urls.append(found.group(1))
-
-    def run() -> None:
-        try:
-            out["summary"] = run_session(session, store_path=store, progress=say)
-        except BaseException as exc:  # reported by the test thread
-            out["error"] = exc
-
-    runner = threading.Thread(target=run)
-    runner.start()
+    runner = SessionInThread(session, store)
     try:
-        wait_until(lambda: urls or "error" in out, what="the page URL printed")
+        url = runner.url()
         page = browser.new_page()
-        page.goto(urls[0])
+        page.goto(url)
         assert _ClosingDisplay.close_page.wait(60), "no error-sign update was shown"
         page.close()
         closed_at = time.monotonic()
@@ -296,11 +319,9 @@ def test_a_page_closed_mid_trial_fails_the_trial_with_its_data(browser, short_se
         wait_until(lambda: display.connections == 1 and display.silent_for() > 3.5,
                    what="the runner waiting for the page")
         page = browser.new_page()                    # the page comes back: the session goes on
-        page.goto(urls[0])
+        page.goto(url)
     finally:
-        runner.join(120)
-    assert "error" not in out, out.get("error")
-    summary = out["summary"]
+        summary = runner.join(120)
     assert summary.failed == 1 and summary.completed == summary.planned == 7
     assert any(t > closed_at for t in safe_calls)     # actuators made safe after the close
     reader = StoreReader(store)

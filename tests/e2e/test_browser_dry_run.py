@@ -7,15 +7,12 @@ page connected, and every trial stores the display's update and paint times.
 
 from __future__ import annotations
 
-import re
-import threading
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import pytest
 
-from tests.devices.test_browser_display_page import chromium_browser, wait_until
+from tests.devices.test_browser_display_page import SessionInThread, chromium_browser
 
 SHORTEN = (
     ('factors = { decoder = ["nmf", "nmf-lr"], distance = [0.5, 0.75, 1.0] }',
@@ -46,39 +43,19 @@ def _session(tmp_path: Path, library_dir: Path) -> Path:
 @pytest.mark.slow
 def test_a_dry_run_with_the_browser_display_stores_latency_for_every_trial(
         tmp_path: Path, library_dir: Path) -> None:
-    from handlab.sessions.runner import run_session
     from handlab.sessions.store import StoreReader
 
     session = _session(tmp_path, library_dir)
     store = tmp_path / "s.sqlite"
     with chromium_browser() as browser:
-        urls: list[str] = []
-        out: dict[str, Any] = {}
-
-        def say(line: str) -> None:
-            found = re.search(r"screen: open (http://127\.0\.0\.1:\d+/) on the subject's "
-                              r"screen", line)
-            if found:
-                urls.append(found.group(1))
-
-        def run() -> None:
-            try:
-                out["summary"] = run_session(session, store_path=store, progress=say)
-            except BaseException as exc:  # reported by the test thread
-                out["error"] = exc
-
-        runner = threading.Thread(target=run)
-        runner.start()
+        runner = SessionInThread(session, store)
         try:
-            wait_until(lambda: urls or "error" in out, what="the page URL printed")
             page = browser.new_page()
-            page.goto(urls[0])
+            page.goto(runner.url())
         finally:
-            runner.join(300)
-        assert "error" not in out, out.get("error")
+            summary = runner.join(300)
         # the page saw the session end on the last trial's state
         assert page.evaluate("window.handlabDisplay.state().cue") == "rest"
-    summary = out["summary"]
     assert (summary.completed, summary.failed, summary.planned) == (2, 0, 2)
     reader = StoreReader(store)
     attempts = reader.attempts()
