@@ -606,6 +606,24 @@ def _wait_listening(proc: subprocess.Popen[bytes], port: int, timeout_s: float,
                    f"{timeout_s:g} s ({' '.join(command)})")
 
 
+def _end_with_parent(parent: int) -> Any:
+    """For a served viewer on Linux: the kernel ends it (SIGTERM) when the session's process
+    ends, also when that process is killed (``prctl(PR_SET_PDEATHSIG)``), so a killed run
+    leaves no port listening. None elsewhere."""
+    if not sys.platform.startswith("linux"):
+        return None
+
+    def arrange() -> None:       # runs in the child, between fork and exec
+        import ctypes
+        import signal
+
+        ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGTERM))   # PR_SET_PDEATHSIG
+        if os.getppid() != parent:                  # the parent died before prctl
+            os._exit(1)
+
+    return arrange
+
+
 def start_viewer(mode: str, *, timeout_s: float = 20.0) -> ViewerProcess:
     """Start the ``rerun`` binary bound to 127.0.0.1: ``spawn`` a native viewer window (left
     open when the session ends), or ``serve`` a gRPC proxy and the web viewer (ended with the
@@ -635,7 +653,9 @@ def start_viewer(mode: str, *, timeout_s: float = 20.0) -> ViewerProcess:
     # pipe would stall the viewer); they are shown if it fails to start
     with tempfile.TemporaryFile() as log:
         proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=log, stderr=log,
-                                start_new_session=mode == "spawn")
+                                start_new_session=mode == "spawn",
+                                preexec_fn=_end_with_parent(os.getpid()) if mode == "serve"
+                                else None)
         _wait_listening(proc, grpc_port, timeout_s, cmd, log)
     return ViewerProcess(proc, grpc_port, web_port, owned=mode == "serve", command=cmd)
 

@@ -346,6 +346,42 @@ def test_served_view_listens_on_loopback_only(short_session, tmp_path: Path) -> 
     assert viewer.process.poll() is not None            # the served viewer ends with the run
 
 
+@pytest.mark.skipif(not Path("/proc/net/tcp").exists(), reason="needs Linux /proc/net/tcp")
+def test_a_killed_run_leaves_no_served_viewer_behind(tmp_path: Path) -> None:
+    """The served viewer ends with the session's process even when that is killed (SIGKILL):
+    no port is left listening."""
+    import signal
+    import subprocess
+    import sys
+
+    code = ("import sys, time\n"
+            "from handlab.sessions.live_view import start_viewer\n"
+            "v = start_viewer('serve')\n"
+            "print(v.process.pid, v.grpc_port, v.web_port, flush=True)\n"
+            "time.sleep(600)\n")
+    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
+    try:
+        viewer_pid, grpc_port, web_port = map(int, proc.stdout.readline().split())
+        assert {grpc_port, web_port} <= {p for _, p in _listening(viewer_pid)}
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(10)
+        deadline = time.monotonic() + 10
+        while Path(f"/proc/{viewer_pid}").exists() and time.monotonic() < deadline:
+            try:                                  # reap it if it is our grandchild's zombie
+                os.waitpid(viewer_pid, os.WNOHANG)
+            except ChildProcessError:
+                pass
+            if Path(f"/proc/{viewer_pid}/status").exists() and "zombie" in Path(
+                    f"/proc/{viewer_pid}/status").read_text():
+                break
+            time.sleep(0.05)
+        status = Path(f"/proc/{viewer_pid}/status")
+        assert not status.exists() or "zombie" in status.read_text(), "the viewer outlived the run"
+    finally:
+        proc.kill()
+        proc.wait()
+
+
 def test_bench_with_the_view_times_both_and_counts_drops(short_session, tmp_path: Path,
                                                          capsys: pytest.CaptureFixture) -> None:
     from handlab.sessions.bench import bench_session
