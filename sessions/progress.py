@@ -22,7 +22,7 @@ from collections.abc import Callable, Mapping, Sequence
 from typing import Any, TextIO
 
 __all__ = ["RunProgress", "format_value", "format_conditions", "format_duration",
-           "StepProgress"]
+           "attempt_label", "StepProgress"]
 
 
 def format_value(key: str, value: Any) -> str:
@@ -45,6 +45,14 @@ def format_conditions(conditions: Mapping[str, Any]) -> str:
         name = k[:-4] if k.endswith("_rad") and isinstance(v, (int, float)) else k
         out.append(f"{name}={format_value(k, v)}")
     return " ".join(out)
+
+
+def attempt_label(entry: Any, conditions: bool = True) -> str:
+    """``subject block #trial kind`` of a plan entry, then its conditions (by
+    :func:`format_conditions`) unless ``conditions`` is False."""
+    label = f"{entry.subject} {entry.block} #{entry.trial} {entry.kind}"
+    cond = format_conditions(entry.conditions) if conditions else ""
+    return f"{label} {cond}" if cond else label
 
 
 def format_duration(seconds: float | None) -> str:
@@ -167,9 +175,7 @@ class RunProgress:
 
         e = self.current
         f = self.facts()
-        where = ("" if e is None else
-                 f" · {e.subject} {e.block} #{e.trial} {e.kind} "
-                 f"{format_conditions(e.conditions)}".rstrip())
+        where = "" if e is None else f" · {attempt_label(e)}"
         # the counts first: a narrow terminal crops the end of the line
         return Text(f"[{self.position()}/{self.total}] {format_duration(f['elapsed_s'])} "
                     f"elapsed, about {format_duration(f['left_s'])} left · {f['failed']} "
@@ -198,9 +204,7 @@ class RunProgress:
             self.skipped += 1
             self.done.add(entry.index)          # it will not run: nothing of it is left
         what = status if reason is None else f"{status} ({reason})"
-        line = (f"[{pos}/{self.total}] "
-                f"{entry.subject} {entry.block} #{entry.trial} {entry.kind} "
-                f"{format_conditions(entry.conditions)}".rstrip() + f": {what}")
+        line = f"[{pos}/{self.total}] {attempt_label(entry)}: {what}"
         if status in ("completed", "skipped"):
             self.current = None
         if self.trial_lines:

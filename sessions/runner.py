@@ -21,6 +21,7 @@ from handlab.protocols.plan import PlanEntry, expand_plan
 
 from .errors import RunError, StoreError
 from .prompts import AutoPrompter, ConsolePrompter
+from .progress import attempt_label
 from .rig import SessionRig
 from .schema import LoadedSession, load_session
 from .store import Store, TrialRecord
@@ -311,8 +312,7 @@ def _run_entries(store: Store, sid: int, loaded: LoadedSession, plan: list[PlanE
                                         {"plan_index": entry.index})
                     trial_line(entry, "skipped" if answer == "skip" else "stopped",
                                f"{reason}; {answer}", clock.now() - t_attempt,
-                               f"{entry.subject} {entry.block} #{entry.trial} {entry.kind}: "
-                               f"{reason}; {answer}")
+                               f"{attempt_label(entry, conditions=False)}: {reason}; {answer}")
                     if answer == "retry":
                         continue
                     if answer == "skip":
@@ -322,13 +322,11 @@ def _run_entries(store: Store, sid: int, loaded: LoadedSession, plan: list[PlanE
                 if status == "completed":
                     completed += 1
                     trial_line(entry, "completed", None, clock.now() - t_attempt,
-                               f"{entry.subject} {entry.block} #{entry.trial} {entry.kind} "
-                               f"{_cond(entry)}: completed")
+                               f"{attempt_label(entry)}: completed")
                     break
                 failed += 1
                 trial_line(entry, "failed", reason, clock.now() - t_attempt,
-                           f"{entry.subject} {entry.block} #{entry.trial} {entry.kind} "
-                           f"{_cond(entry)}: failed ({reason})")
+                           f"{attempt_label(entry)}: failed ({reason})")
                 answer = prompter.decide_after_failure(clock.now(), entry, reason, attempts,
                                                        MAX_ATTEMPTS)
                 store.add_event(sid, clock.now(), "decision",
@@ -417,12 +415,6 @@ def _lsl_publisher(loaded: LoadedSession, clock: Clock, store: Store, sid: int) 
     store.add_event(sid, clock.now(), "lsl", f"publishing on LSL: {', '.join(facts['streams'])}",
                     facts)
     return publisher
-
-
-def _cond(entry: PlanEntry) -> str:
-    from .progress import format_conditions
-
-    return format_conditions(entry.conditions)
 
 
 def _run_attempt(store: Store, sid: int, loaded: LoadedSession, entry: PlanEntry,
