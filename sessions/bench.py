@@ -34,7 +34,7 @@ __all__ = ["bench_session"]
 
 
 def bench_session(session_path: str | Path, *, view: bool = False,
-                  rounds: int = 3) -> dict[str, Any]:
+                  rounds: int = 3, profile: int = 0) -> dict[str, Any]:
     """Return ``tick_period_ms, tick_p50_ms, tick_p99_ms, tick_max_ms`` and the dry-run speed.
 
     ``tick_p99_fraction_of_period`` relates the p99 to the control period; ``dry_run_speed_x``
@@ -49,6 +49,9 @@ def bench_session(session_path: str | Path, *, view: bool = False,
     pooled values; ``tick_p99_ms_rounds`` and ``view_tick_p99_ms_rounds`` list each run's
     p99, and ``view_logged_samples``, ``view_dropped_items``, ``view_dropped_samples`` what
     the view sent and dropped in all its runs.
+
+    ``profile`` (>= 0): with N > 0, ``profile`` holds the N functions with the most own time
+    in a profiled run, as ``{function, calls, own_us_per_tick, cumulative_us_per_tick}``.
     """
     loaded = load_session(session_path)
     if not loaded.every_device_simulated:
@@ -61,9 +64,16 @@ def bench_session(session_path: str | Path, *, view: bool = False,
     if isinstance(rounds, bool) or not isinstance(rounds, int) or rounds < 1:
         raise ValueError(f"Invalid value for the 'rounds' parameter: expected a whole number "
                          f">= 1, but got {rounds!r} instead.")
+    if isinstance(profile, bool) or not isinstance(profile, int) or profile < 0:
+        raise ValueError(f"Invalid value for the 'profile' parameter: expected a whole number "
+                         f">= 0 (functions to list), but got {profile!r} instead.")
+    _timed_run(session_path, loaded, None)         # untimed: loads every module it uses
     if not view:
         ticks, simulated_s, wall = _timed_run(session_path, loaded, None)
-        return _tick_stats(ticks, rate, session_path) | _speed(simulated_s, wall)
+        out = _tick_stats(ticks, rate, session_path) | _speed(simulated_s, wall)
+        if profile:
+            out["profile"] = _profiled(session_path, loaded, profile)
+        return out
     from .live_view import LiveView, open_target
 
     plain: list[float] = []
@@ -95,7 +105,45 @@ def bench_session(session_path: str | Path, *, view: bool = False,
     out["tick_p99_ms_rounds"] = [round(v, 4) for v in p99_plain]
     out["view_tick_p99_ms_rounds"] = [round(v, 4) for v in p99_view]
     out |= {f"view_{k}": v for k, v in stats.items()}
+    if profile:
+        out["profile"] = _profiled(session_path, loaded, profile)
     return out
+
+
+def _profiled(session_path: str | Path, loaded: Any, top: int) -> list[dict[str, Any]]:
+    """The ``top`` functions by own time in one profiled run, per control tick."""
+    import cProfile
+    import pstats
+
+    prof = cProfile.Profile()
+    ticks: list[float] = []
+
+    def run() -> None:
+        ticks.extend(_timed_run(session_path, loaded, None)[0])
+
+    prof.runcall(run)
+    n = max(len(ticks), 1)
+    rows = []
+    for (file, line, name), (_cc, calls, own, cum, _callers) in pstats.Stats(prof).stats.items():
+        where = name if file == "~" else f"{_short(file)}:{line}({name})"
+        rows.append({"function": where, "calls": int(calls),
+                     "own_us_per_tick": own / n * 1e6, "cumulative_us_per_tick": cum / n * 1e6})
+    rows.sort(key=lambda r: -r["own_us_per_tick"])
+    return rows[:top]
+
+
+def _short(file: str) -> str:
+    """A source path from the package or library root (``handlab/...``, ``numpy/...``)."""
+    parts = Path(file).parts
+    for marker in ("site-packages", "handlab"):
+        if marker in parts:
+            i = len(parts) - 1 - parts[::-1].index(marker)
+            return "/".join(parts[i + 1:] if marker == "site-packages" else parts[i:])
+    root = Path(__file__).resolve().parents[1]
+    try:
+        return "handlab/" + str(Path(file).resolve().relative_to(root))
+    except ValueError:
+        return file
 
 
 def _timed_run(session_path: str | Path, loaded: Any,

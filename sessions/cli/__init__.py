@@ -157,6 +157,9 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--view", action="store_true",
                    help="also time the session with the live view logging to a recording "
                         "file, and compare")
+    b.add_argument("--profile", type=_index, default=0, metavar="N",
+                   help="also profile one run and list the N functions with the most own "
+                        "time per control tick")
 
     vw = sub.add_parser("view", help="replay stored trials into the rerun viewer, or write "
                         "them to a recording file")
@@ -503,12 +506,19 @@ def _cmd_devices_check(args: argparse.Namespace) -> int:
 def _cmd_bench(args: argparse.Namespace) -> int:
     from handlab.sessions.bench import bench_session
 
-    res = bench_session(args.session, view=args.view)
+    res = bench_session(args.session, view=args.view, profile=args.profile)
     if args.json:
         print(json.dumps(res, indent=2))
-    else:
-        for k, val in res.items():
-            print(f"{k}: {val:.4g}" if isinstance(val, float) else f"{k}: {val}")
+        return 0
+    rows = res.pop("profile", [])
+    for k, val in res.items():
+        print(f"{k}: {val:.4g}" if isinstance(val, float) else f"{k}: {val}")
+    if rows:
+        print("\nprofiled run (cProfile; us per control tick):")
+        print(f"{'own':>9} {'cumul.':>9} {'calls':>9}  function")
+        for r in rows:
+            print(f"{r['own_us_per_tick']:9.2f} {r['cumulative_us_per_tick']:9.2f} "
+                  f"{r['calls']:9d}  {r['function']}")
     return 0
 
 
