@@ -359,14 +359,21 @@ def _encode_node(obj: Any, data_kind: str | None, members: dict[str, np.ndarray]
     return node
 
 
+#: Deflate level of a model's arrays. A session saves its models on the control thread's
+#: process between trials; level 1 deflates the arrays of a fitted decoder several times
+#: faster than the default 6 for a few percent more bytes.
+_ZIP_LEVEL = 1
+
+
 def _write_zip(members: dict[str, np.ndarray]) -> bytes:
     buf = io.BytesIO()
-    with zipfile.ZipFile(buf, "w", compression=zipfile.ZIP_DEFLATED) as zf:
+    with zipfile.ZipFile(buf, "w", compression=zipfile.ZIP_DEFLATED, allowZip64=True) as zf:
         for member, arr in members.items():
             info = zipfile.ZipInfo(member + ".npy", date_time=_ZIP_TIME)
             info.compress_type = zipfile.ZIP_DEFLATED
-            with zf.open(info, "w", force_zip64=True) as fh:
-                np.lib.format.write_array(fh, arr, allow_pickle=False)
+            npy = io.BytesIO()
+            np.lib.format.write_array(npy, arr, allow_pickle=False)
+            zf.writestr(info, npy.getbuffer(), compresslevel=_ZIP_LEVEL)
     return buf.getvalue()
 
 

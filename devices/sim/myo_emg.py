@@ -16,6 +16,7 @@ from scipy import signal
 __all__ = ["MyoEmgStream"]
 
 _CHUNK = 4096
+_TIMES = 16384
 
 
 class MyoEmgStream:
@@ -44,8 +45,13 @@ class MyoEmgStream:
         self._zi = np.zeros((self._band.shape[0], 2, n_channels))
         self._carrier = np.empty((0, n_channels))
         self._pos = 0
-        self._buf: list[np.ndarray] = []
+        # emitted, not yet drained samples: rows [0, _n) of _out; drained rows are stamped from
+        # _times, the timestamps of the next _TIMES samples computed at once
+        self._out = np.empty((64, n_channels))
+        self._n = 0
         self._drained = 0
+        self._times = np.empty(0)
+        self._times_k0 = 0
         self._refill()
 
     def _refill(self) -> None:
@@ -60,14 +66,36 @@ class MyoEmgStream:
             self._refill()
         c = self._carrier[self._pos:self._pos + n]
         self._pos += n
-        self._buf.append(np.clip(np.rint(c * level), -128, 127))
+        k = self._n
+        if k + n > len(self._out):
+            grown = np.empty((max(2 * len(self._out), k + n), self.n_channels))
+            grown[:k] = self._out[:k]
+            self._out = grown
+        dst = self._out[k:k + n]
+        # round(c * level) clipped to the int8 range, in place: the ufuncs themselves, not
+        # np.clip's Python wrapper (this runs once per world step)
+        np.multiply(c, level, out=dst)
+        np.rint(dst, out=dst)
+        np.minimum(dst, 127.0, out=dst)
+        np.maximum(dst, -128.0, out=dst)
+        self._n = k + n
 
     def drain(self) -> tuple[np.ndarray, np.ndarray]:
-        """Every sample emitted since the last drain, ``(data (n, n_channels), t_s (n,))``."""
-        if not self._buf:
+        """Every sample emitted since the last drain, ``(data (n, n_channels), t_s (n,))``.
+
+        Sample ``k`` (0-based, since the stream began) is stamped ``origin_s + (k + 1) /
+        rate_hz``.
+        """
+        n = self._n
+        if not n:
             return np.empty((0, self.n_channels)), np.empty(0)
-        data = self._buf[0] if len(self._buf) == 1 else np.concatenate(self._buf)
-        self._buf.clear()
+        data = self._out[:n].copy()
+        self._n = 0
         k0 = self._drained
-        self._drained += len(data)
-        return data, self.origin_s + (k0 + np.arange(1, len(data) + 1)) / self.rate_hz
+        self._drained = k0 + n
+        i = k0 - self._times_k0
+        if i + n > len(self._times):    # the timestamps of the next _TIMES samples at once
+            self._times_k0 = k0
+            self._times = self.origin_s + (k0 + np.arange(1, max(n, _TIMES) + 1)) / self.rate_hz
+            i = 0
+        return data, self._times[i:i + n]
