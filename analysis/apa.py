@@ -9,7 +9,7 @@ import pandas as pd
 
 from handlab.analysis.stats import RM_ANOVA_COLUMNS, StatsError
 
-__all__ = ["anova_sentences", "format_df", "format_f", "format_p"]
+__all__ = ["anova_sentences", "format_df", "format_f", "format_p", "p_clause"]
 
 
 def format_p(p: float) -> str:
@@ -35,6 +35,11 @@ def format_p(p: float) -> str:
 def _p_clause(p: float) -> str:
     text = format_p(p)
     return f"p {text}" if text.startswith("<") else f"p = {text}"
+
+
+def p_clause(p: float) -> str:
+    """"p = .034" or "p < .001"; "undefined" for a NaN p (a test without variance)."""
+    return "undefined" if p != p else _p_clause(p)
 
 
 def _no_zero(x: float, digits: int = 2) -> str:

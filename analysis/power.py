@@ -31,7 +31,7 @@ from scipy import stats as _st
 
 from handlab.analysis.errors import AnalysisError
 from handlab.analysis.power_tests import Excluded, SubjectTests, subject_tests
-from handlab.analysis.stats import _effect
+from handlab.analysis.stats import StatsError, _effect
 
 __all__ = ["POWER_COLUMNS", "PILOT_COLUMNS", "ROWS_FILE", "write_subject_rows",
            "population_trials", "simulated_power", "pilot_power", "clopper_pearson",
@@ -51,14 +51,28 @@ ROWS_FILE = "rows.csv"
 TARGETS = (0.8, 0.9)
 
 
+def _with_groups(reader: Any, table: pd.DataFrame) -> pd.DataFrame:
+    """``table`` with a boolean ``amputee`` column: whether the row's (session, subject) is in
+    the amputee group (:func:`handlab.analysis.report_esf.amputee_subjects`), before subjects
+    are relabelled."""
+    from handlab.analysis.report_esf import amputee_subjects
+
+    if table.empty:
+        return table.assign(amputee=pd.Series(dtype=bool))
+    pairs = amputee_subjects(reader)
+    return table.assign(amputee=[(se, su) in pairs
+                                 for se, su in zip(table["session"], table["subject"])])
+
+
 def write_subject_rows(store_path: Path, folder: Path) -> None:
-    """Write the trials table of one subject's store (with its ``kind`` column) to
-    ``folder/rows.csv``: the population hook that keeps the analysis rows beside the store."""
+    """Write the trials table of one subject's store (with its ``kind`` column and the
+    subject's group, ``amputee``) to ``folder/rows.csv``: the population hook that keeps the
+    analysis rows beside the store."""
     from handlab.analysis.store_io import trials_table
     from handlab.sessions.store import StoreReader
 
     with StoreReader(store_path) as reader:
-        table = trials_table(reader, with_kind=True)
+        table = _with_groups(reader, trials_table(reader, with_kind=True))
     table.to_csv(Path(folder) / ROWS_FILE, index=False)
 
 
@@ -166,10 +180,16 @@ def smallest_n(table: pd.DataFrame, column: str = "power") -> pd.DataFrame:
 # -- pilot ----------------------------------------------------------------------------------------
 
 def _mean_corr(y: np.ndarray) -> float:
-    """Mean correlation between the columns of ``y`` (Fisher r-to-z averaged)."""
-    r = np.corrcoef(y, rowvar=False)
+    """Mean correlation between the columns of ``y`` (Fisher r-to-z averaged), over the pairs
+    of columns that vary (a constant column, e.g. an accuracy of 100 % for every subject, has no
+    correlation); NaN when no pair has one."""
+    with np.errstate(invalid="ignore", divide="ignore"):
+        r = np.corrcoef(y, rowvar=False)
     iu = np.triu_indices_from(r, k=1)
-    z = np.arctanh(np.clip(r[iu], -0.999999, 0.999999))
+    r = r[iu][np.isfinite(r[iu])]
+    if r.size == 0:
+        return float("nan")
+    z = np.arctanh(np.clip(r, -0.999999, 0.999999))
     return float(np.tanh(z.mean()))
 
 
@@ -202,12 +222,30 @@ def pilot_power(tests: list[SubjectTests], sizes: Sequence[int]) -> pd.DataFrame
       variance, the mean correlation between the levels (r-to-z averaged) and the observed
       epsilon; it assumes equal variances and correlations across levels (compound symmetry
       up to the epsilon) and, like G*Power, ignores the other factor. Under compound symmetry
-      it gives the same noncentrality as ``power_ncf``. Empty for an interaction.
+      it gives the same noncentrality as ``power_ncf``. Empty for an interaction, and where
+      no two levels vary across subjects (no correlation to give it).
+
+    A one-way ANOVA (``gesture-accuracy``) is a main effect whose levels are the cells: both
+    columns apply.
 
     For each paired test: ``power_ncf`` is the paired t-test's power
     (:class:`statsmodels.stats.power.TTestPower`, two-sided) at the observed d_z = mean
     difference / SD of differences, assuming normal differences; the Wilcoxon test has no
     analytic power here (empty).
+
+    For a paired test across objects of ratios pooled over the cohort (``pooled-paired``,
+    ``esf-success-ratios``): with K objects grasped under both conditions in the pilot, the
+    pooled difference of object o is taken as d_o + e_o, d_o its true difference (the pilot's
+    pooled difference, taken as true) and e_o the sampling error of a cohort of n subjects,
+    of variance s_o^2 / n, s_o^2 the variance across the pilot's subjects of their own ratio
+    difference on o (which assumes each subject makes the same number of grasps, so that the
+    pooled ratio is the mean of the subjects' ratios, and subjects independent). The spread
+    of the true differences across objects is tau^2 = max(0, var_o(pooled d) - mean(s_o^2) /
+    n0); at cohort size n the SD of the differences is sqrt(tau^2 + mean(s_o^2) / n), and
+    ``power_ncf`` is :class:`~statsmodels.stats.power.TTestPower`'s two-sided power with K
+    pairs at d_z = mean(d) / that SD (normal differences across objects, equal sampling
+    variance across objects). ``effect_size`` is the pilot's d_z (n = n0); the power
+    saturates with n, at the value the objects' own spread allows.
 
     Returns
     -------
@@ -216,7 +254,8 @@ def pilot_power(tests: list[SubjectTests], sizes: Sequence[int]) -> pd.DataFrame
         ``power_pingouin`` (NaN where it does not apply), ``effect_size`` (Cohen's f, or d_z),
         ``eps_gg``, ``corr`` (mean correlation used by pingouin), ``pilot_n``.
 
-        ``attrs["skipped"]`` says which tests had fewer than 3 complete subjects (left out).
+        ``attrs["skipped"]`` says which tests had fewer than 3 complete subjects, or which
+        effects had no error variance in the pilot (left out).
 
     Raises
     ------
@@ -236,32 +275,40 @@ def pilot_power(tests: list[SubjectTests], sizes: Sequence[int]) -> pd.DataFrame
             skipped.append(f"{t.analysis}: the pilot has {n0} subjects with a value in every "
                            "cell; an analytic power needs at least 3")
             continue
+        if t.kind == "pooled-paired":
+            records += _pooled_pilot(t, y, sizes, TTestPower())
+            continue
         if t.kind == "paired":
             d = y[:, 0] - y[:, 1]
             sd = float(d.std(ddof=1))
             dz = float(d.mean()) / sd if sd > 0 else math.inf
             for n in sizes:
-                pw = (1.0 if not math.isfinite(dz) else
-                      float(TTestPower().power(effect_size=abs(dz), nobs=n, alpha=t.alpha)))
+                pw = _t_power(TTestPower(), dz, n, t.alpha)
                 records.append(dict(analysis=t.analysis, effect=t.effects[0], n=n, power_ncf=pw,
                                     power_pingouin=np.nan, effect_size=dz, eps_gg=np.nan,
                                     corr=np.nan, pilot_n=n0))
             continue
         for name, c in t.contrasts.items():
-            e = _effect(name, y, c)
+            try:
+                e = _effect(name, y, c)
+            except StatsError as exc:
+                skipped.append(f"{t.analysis}, {name}: {exc}")
+                continue
             p, eps = int(e["df1"]), float(e["eps_gg"])
             f2 = e["ss_effect"] * (n0 - 1) / (n0 * e["ss_error"])
             means = _level_means(t, y, name)
             corr = _mean_corr(means) if means is not None else np.nan
             fg2 = (float(np.var(means.mean(axis=0))) / float(np.mean(means.var(axis=0, ddof=1)))
                    if means is not None else np.nan)
+            # pingouin needs a correlation and a finite G*Power f^2 (levels that vary)
+            use_pg = means is not None and math.isfinite(corr) and math.isfinite(fg2)
             for n in sizes:
                 pw = float(FTestPowerF2().power(effect_size=f2, df_num=eps * p,
                                                 df_denom=eps * p * (n - 1), alpha=t.alpha,
                                                 ncc=0))
                 pg = (float(pingouin.power_rm_anova(eta_squared=fg2 / (1 + fg2), m=p + 1, n=n,
                                                     alpha=t.alpha, corr=corr, epsilon=eps))
-                      if means is not None else np.nan)
+                      if use_pg else np.nan)
                 records.append(dict(analysis=t.analysis, effect=name, n=n, power_ncf=pw,
                                     power_pingouin=pg, effect_size=math.sqrt(f2), eps_gg=eps,
                                     corr=corr, pilot_n=n0))
@@ -270,6 +317,55 @@ def pilot_power(tests: list[SubjectTests], sizes: Sequence[int]) -> pd.DataFrame
     table = pd.DataFrame(records, columns=PILOT_COLUMNS)
     table.attrs["skipped"] = skipped
     return table
+
+
+def _t_power(power: Any, dz: float, nobs: int, alpha: float) -> float:
+    """Two-sided paired t-test power (``power``: a statsmodels TTestPower). Where its
+    noncentral t is not computable (noncentrality far beyond the critical t, e.g. d_z = 8 with
+    10 pairs: NaN from statsmodels and scipy alike) the power is 1 to double precision."""
+    if not math.isfinite(dz):
+        return 1.0
+    pw = float(power.power(effect_size=abs(dz), nobs=nobs, alpha=alpha))
+    if not math.isfinite(pw) and abs(dz) * math.sqrt(nobs) - _st.t.ppf(1 - alpha / 2,
+                                                                        nobs - 1) > 8:
+        return 1.0
+    return pw
+
+
+def _pooled_pilot(t: SubjectTests, y: np.ndarray, sizes: list[int],
+                  power: Any) -> list[dict[str, Any]]:
+    """:func:`pilot_power`'s rows of one ``pooled-paired`` test (see its docstring)."""
+    k = len(t.units)
+    n0 = len(y)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        ra = y[:, :k] / y[:, k:2 * k]
+        rb = y[:, 2 * k:3 * k] / y[:, 3 * k:]
+    tot = y.sum(axis=0)
+    both = (tot[k:2 * k] > 0) & (tot[3 * k:] > 0)
+    d = (tot[:k] / np.where(tot[k:2 * k] > 0, tot[k:2 * k], 1)
+         - tot[2 * k:3 * k] / np.where(tot[3 * k:] > 0, tot[3 * k:], 1))[both]
+    per = (ra - rb)[:, both]
+    n_units = len(d)
+    if n_units < 2:
+        return []
+    with np.errstate(invalid="ignore"):
+        s2 = np.nanvar(per, axis=0, ddof=1)
+    s2m = float(np.nanmean(s2)) if np.isfinite(s2).any() else 0.0
+    tau2 = max(0.0, float(np.var(d, ddof=1)) - s2m / n0)
+    mean = float(d.mean())
+
+    def dz(n: int) -> float:
+        sd = math.sqrt(tau2 + s2m / n)
+        return mean / sd if sd > 0 else (0.0 if mean == 0 else math.inf)
+
+    out = []
+    for n in sizes:
+        z = dz(n)
+        pw = _t_power(power, z, n_units, t.alpha)
+        out.append(dict(analysis=t.analysis, effect=t.effects[0], n=n, power_ncf=pw,
+                        power_pingouin=np.nan, effect_size=dz(n0), eps_gg=np.nan, corr=np.nan,
+                        pilot_n=n0))
+    return out
 
 
 def store_tests(store_path: str | Path) -> tuple[list[SubjectTests], list[str], dict[str, Any]]:
@@ -282,7 +378,7 @@ def store_tests(store_path: str | Path) -> tuple[list[SubjectTests], list[str], 
     if not path.is_file():
         raise AnalysisError(f"--pilot: store {str(path)!r} does not exist")
     with StoreReader(path) as reader:
-        trials = trials_table(reader, with_kind=True)
+        trials = _with_groups(reader, trials_table(reader, with_kind=True))
         sessions = reader.sessions()
         if not sessions:
             raise AnalysisError(f"--pilot: store {str(path)!r} holds no session")

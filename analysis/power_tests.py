@@ -15,6 +15,30 @@ which effects are significant. The rules are the sections' own:
   test) across subjects for each metric of Table I.
 * ``posture-balance``: per forearm angle, a paired t-test (and Wilcoxon) of the mean distance,
   compensation off against on.
+* ``esf-success-ratios``: the section's own test, which is across objects, not across
+  subjects: for each group (healthy subjects, amputees) and each comparison it makes (WESF
+  against NESF; WESF against WVM where WVM grasps were made), the drawn cohort's grasps are
+  pooled per object and condition (success ratio = successes / grasps), the objects grasped
+  under both conditions are kept, and a paired t-test and a Wilcoxon signed-rank test across
+  those objects decide (:func:`handlab.analysis.report_esf.paired_sentence`). More subjects
+  make each object's pooled ratio more precise; the number of objects stays the protocol's. A
+  cohort is lost when fewer than 2 objects were grasped under both conditions or every object
+  has the same ratio under both (no test is defined, as the section says). A subject is an
+  amputee by the ``amputee`` column of the trials table (written from the stored profile),
+  else by an id starting with ``amp``; population subjects (``pop-...``) are healthy.
+* ``gesture-accuracy``: for the trial accuracy and the sample accuracy, the one-way
+  repeated-measures ANOVA over the gestures of each user's accuracy per gesture that the section
+  reports (:func:`handlab.analysis.report_gesture.gesture_anova`; listwise, GG rule as above).
+* ``glove-assistance``: per object of the ``comparison`` phase and over all its objects, a
+  paired t-test (and Wilcoxon) of each subject's RBF MSE against its BP MSE
+  (:func:`handlab.analysis.report_glove.estimator_comparison`).
+* ``motion-patterns``: proof (I,III) against (II,III) and training (I) against (II), a paired
+  t-test (and Wilcoxon) of each subject's mean success ratio over the patterns in the session
+  shown in the Table 6 layout (:func:`handlab.analysis.report_patterns.clustering_comparison`).
+  The section compares clusterings, not subject groups: it pools every subject.
+
+Every paired test is two-sided and decided at ``[analysis] alpha``, on the t-test's p for the
+``paired t-test`` effect and on the Wilcoxon test's p for the ``Wilcoxon`` effect.
 """
 
 from __future__ import annotations
@@ -46,9 +70,12 @@ class SubjectTests:
 
     ``values`` has shape (n_subjects, n_cells), NaN where a subject has no value; ``subjects``
     names its rows. ``kind`` is ``"anova"`` (``contrasts``: effect -> orthonormal contrast
-    matrix of shape (n_cells, df)) or ``"paired"`` (two cells, ``effects`` the t-test and the
-    Wilcoxon test). ``decide(rows)`` returns effect -> p used for the decision, or raises
-    :class:`Excluded`.
+    matrix of shape (n_cells, df)), ``"paired"`` (two cells, ``effects`` the t-test and the
+    Wilcoxon test) or ``"pooled-paired"`` (a paired test across the ``units`` (objects) of
+    ratios pooled over the cohort: four blocks of ``len(units)`` cells per subject, the
+    successes and the attempts under the first condition, then under the second; NaN for a
+    subject outside the test's group). ``decide(rows)`` returns effect -> p used for the
+    decision, or raises :class:`Excluded`.
     """
 
     analysis: str
@@ -63,6 +90,17 @@ class SubjectTests:
     grid: tuple[int, int] | None = None
     #: main effect -> which factor it is (0 first, 1 second)
     main: dict[str, int] = field(default_factory=dict)
+    #: what a ``pooled-paired`` test pairs (the objects), in cell order
+    units: list[str] = field(default_factory=list)
+
+    def pooled_ratios(self, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The ``pooled-paired`` ratios of the subjects ``y`` (rows of ``values``): per unit
+        with attempts under both conditions, successes / attempts pooled over the subjects."""
+        k = len(self.units)
+        tot = y.sum(axis=0)
+        sa, na, sb, nb = tot[:k], tot[k:2 * k], tot[2 * k:3 * k], tot[3 * k:]
+        both = (na > 0) & (nb > 0)
+        return sa[both] / na[both], sb[both] / nb[both]
 
     def complete(self, rows: np.ndarray) -> np.ndarray:
         """The rows of ``values`` selected by ``rows`` with a value in every cell."""
@@ -72,9 +110,17 @@ class SubjectTests:
     def decide(self, rows: np.ndarray) -> dict[str, float]:
         """Effect -> the p-value the report section decides on, for the subjects ``rows``."""
         y = self.complete(rows)
-        if len(y) < 2:
+        # a test across objects runs on one subject's grasps too (the section's amputee)
+        if len(y) < (1 if self.kind == "pooled-paired" else 2):
             raise Excluded(f"{len(y)} complete subjects")
-        if self.kind == "paired":
+        if self.kind == "pooled-paired":
+            x, z = self.pooled_ratios(y)
+            if len(x) < 2:
+                raise Excluded(f"{len(x)} object(s) grasped under both conditions")
+            if np.all(x == z):
+                raise Excluded("identical ratios under both conditions")
+            y = np.column_stack([x, z])
+        if self.kind in ("paired", "pooled-paired"):
             try:
                 r = paired_tests(y[:, 0], y[:, 1])
             except (StatsError, ValueError) as exc:
@@ -247,6 +293,135 @@ def _balance_tests(protocol: dict[str, Any], trials: pd.DataFrame,
     return out
 
 
+def _alpha(protocol: dict[str, Any]) -> float:
+    return float(protocol.get("analysis", {}).get("alpha", 0.05))
+
+
+def _amputees(rows: pd.DataFrame) -> set[str]:
+    """The amputee subjects of ``rows``: the ``amputee`` column when there is one (written from
+    the stored profiles), else the ids starting with ``amp`` (the section's rule for real
+    subjects)."""
+    if "amputee" in rows:
+        flag = rows["amputee"].map(lambda v: str(v).strip().lower() in ("true", "1", "1.0"))
+        return set(rows.loc[flag, "subject"])
+    return {s for s in rows["subject"].unique() if str(s).lower().startswith("amp")}
+
+
+def _esf_tests(protocol: dict[str, Any], trials: pd.DataFrame,
+               subjects: list[str]) -> list[SubjectTests]:
+    from handlab.analysis.report_esf import _conditions
+
+    rows = _rows(trials, "esf-grasp")
+    if rows.empty or not {"success", "condition", "object"} <= set(rows.columns):
+        return []
+    rows = rows[rows["condition"].notna() & rows["object"].notna() & rows["success"].notna()]
+    rows = rows[rows["subject"].isin(subjects)]
+    if rows.empty:
+        return []
+    amputees = _amputees(rows)
+    conditions = _conditions(rows)
+    alpha = _alpha(protocol)
+    index = {s: k for k, s in enumerate(subjects)}
+    out = []
+    for label, part in (("healthy", rows[~rows["subject"].isin(amputees)]),
+                        ("amputee", rows[rows["subject"].isin(amputees)])):
+        if part.empty:
+            continue
+        pairs = []
+        if "WESF" in conditions and "NESF" in conditions:
+            pairs.append(("WESF", "NESF"))
+        if ("WESF" in conditions and "WVM" in conditions
+                and (part["condition"] == "WVM").any()):
+            pairs.append(("WESF", "WVM"))
+        units = [str(o) for o in dict.fromkeys(part["object"])]
+        success = part["success"].astype(int)
+        succ = success.groupby([part["subject"], part["condition"],
+                                part["object"].astype(str)]).agg(["sum", "count"])
+        for a, b in pairs:
+            y = np.full((len(subjects), 4 * len(units)), np.nan)
+            for sub in part["subject"].unique():
+                i = index[sub]
+                y[i] = 0.0
+                for block, (cond, col) in enumerate(((a, "sum"), (a, "count"),
+                                                     (b, "sum"), (b, "count"))):
+                    for u, obj in enumerate(units):
+                        key = (sub, cond, obj)
+                        if key in succ.index:
+                            y[i, block * len(units) + u] = succ.loc[key, col]
+            cells = [f"{c} {what} {o}" for c, what in ((a, "successes"), (a, "grasps"),
+                                                       (b, "successes"), (b, "grasps"))
+                     for o in units]
+            out.append(SubjectTests(f"{label}: {a} vs {b} across objects", "pooled-paired",
+                                    ["paired t-test", "Wilcoxon"], y, list(subjects), alpha,
+                                    {}, cells, units=units))
+    return out
+
+
+def _gesture_tests(protocol: dict[str, Any], trials: pd.DataFrame,
+                   subjects: list[str]) -> list[SubjectTests]:
+    from handlab.analysis.report_gesture import ACCURACY_MEASURES, subject_accuracy
+
+    rows = _rows(trials, "gesture")
+    if rows.empty or "predicted" not in rows:
+        return []
+    rows = rows[rows["predicted"].notna()]
+    named = [str(g) for g in protocol.get("gesture", {}).get("gestures", [])] or [
+        str(g) for g in _factor_levels(protocol, "gesture", "gesture")]
+    gestures = named + [g for g in dict.fromkeys(rows["gesture"].dropna().astype(str))
+                        if g not in named]
+    out = []
+    for column, label in ACCURACY_MEASURES.items():
+        if column not in rows:
+            continue
+        wide = subject_accuracy(rows, gestures, column)
+        present = [g for g in gestures if wide[g].notna().any()]
+        if len(present) < 2:
+            continue
+        y = wide[present].reindex(index=subjects).to_numpy(dtype=float)
+        k = len(present)
+        contrasts = {"gesture": _helmert(k)}
+        out.append(SubjectTests(f"anova {label} over gestures", "anova", ["gesture"], y,
+                                list(subjects), _alpha(protocol), contrasts, present,
+                                grid=(k, 1), main={"gesture": 0}))
+    return out
+
+
+def _glove_tests(protocol: dict[str, Any], trials: pd.DataFrame,
+                 subjects: list[str]) -> list[SubjectTests]:
+    from handlab.analysis.report_glove import mse_by_subject
+
+    rows = trials[trials["kind"].isin(["grasp-estimate", "estimator-calibration",
+                                       "reference-force", "aan-grasp"])] \
+        if "kind" in trials else trials.iloc[0:0]
+    if rows.empty or not {"phase", "mse_rbf_n2", "mse_bp_n2"} <= set(rows.columns):
+        return []
+    per = mse_by_subject(rows, "comparison")
+    return [_paired(f"paired MSE RBF vs BP, {obj}", g.set_index("subject")[["rbf", "bp"]],
+                    "rbf", "bp", subjects, _alpha(protocol))
+            for obj, g in per.groupby("object", sort=False)]
+
+
+def _pattern_tests(protocol: dict[str, Any], trials: pd.DataFrame,
+                   subjects: list[str]) -> list[SubjectTests]:
+    from handlab.analysis.report_patterns import COMPARISONS, _svm_specs, shown_row_means
+
+    rows = _rows(trials, "motion-pattern-svm")
+    if rows.empty or not {"row", "success_ratio", "session_index", "pattern"} <= set(rows):
+        return []
+    wanted = sorted({spec.table6_session for spec in _svm_specs(protocol)})
+    if len(wanted) != 1:
+        raise AnalysisError(f"the motion-pattern-svm steps ask for table6_session values "
+                            f"{wanted}; the section (and its power) compares one session, so "
+                            "give every step the same table6_session")
+    means = shown_row_means(rows, wanted[0])
+    return [_paired(f"paired {what} {a} vs {b}", means, a, b, subjects, _alpha(protocol))
+            for a, b, what in COMPARISONS if a in means and b in means]
+
+
 register_power_tests("force-tracking", _force_tests)
 register_power_tests("reach-targets", _reach_tests)
 register_power_tests("posture-balance", _balance_tests)
+register_power_tests("esf-success-ratios", _esf_tests)
+register_power_tests("gesture-accuracy", _gesture_tests)
+register_power_tests("glove-assistance", _glove_tests)
+register_power_tests("motion-patterns", _pattern_tests)

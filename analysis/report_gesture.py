@@ -3,9 +3,19 @@
 Section ``gesture-accuracy``: the methods, the ELM training recordings (training and testing
 accuracy per user), the paper's Table I layout (recognition accuracy per user per gesture, and
 overall) with the per-sample accuracy over the hold windows beside it, the paper's values for
-comparison, and the confusion matrix (table and figure). Section ``gripper-commands``: the
+comparison, the comparison of the gestures across users and the confusion matrix (table and
+figure). Section ``gripper-commands``: the
 gripper command log (what the recognised gestures asked the gripper to do, what was sent and
 what the rate limit held back).
+
+The comparison across users (:func:`gesture_anova`), which paper 003 does not make (its
+Table I only describes) but which the section's "least accurate gesture" claims: for the trial
+accuracy and for the sample accuracy, a one-way repeated-measures ANOVA over the gestures on
+each user's accuracy per gesture (mean over the user's trials of that gesture), users without a
+trial of every gesture left out (listwise); with more than 1 df the Greenhouse-Geisser-corrected
+p decides where Mauchly's test rejects sphericity at ``[analysis] alpha`` (default 0.05) or
+cannot be computed, else the uncorrected p (the force-tracking section's rule). The power
+analysis (:mod:`handlab.analysis.power_tests`) repeats exactly this test.
 
 The gestures are the protocol's ``[gesture] gestures`` (their labels are their positions), then
 any other gesture of the data. When a store holds several sessions, a subject is
@@ -26,7 +36,8 @@ from handlab.analysis.sections import ReportContext
 from handlab.sessions.store import StoreReader
 
 __all__ = ["gesture_accuracy_section", "gripper_commands_section", "accuracy_table",
-           "confusion_matrix", "gripper_log", "PAPER_TABLE_I"]
+           "confusion_matrix", "gripper_log", "PAPER_TABLE_I", "ACCURACY_MEASURES",
+           "subject_accuracy", "gesture_anova"]
 
 _KIND = "gesture"
 #: Paper 003, Table I: recognition accuracy (%) per user (rows) and gesture.
@@ -86,6 +97,55 @@ def accuracy_table(trials: pd.DataFrame, gestures: list[str],
         row["trials"] = str(len(sel))
         rows.append(row)
     return pd.DataFrame(rows)
+
+
+#: The per-trial accuracy columns compared across users: column -> how the text names it.
+ACCURACY_MEASURES = {"correct": "trial accuracy", "sample_accuracy": "sample accuracy"}
+
+
+def subject_accuracy(trials: pd.DataFrame, gestures: list[str],
+                     column: str = "correct") -> pd.DataFrame:
+    """Each user's accuracy per gesture: the mean of ``column`` over the user's trials of the
+    gesture (NaN where the user has none, or no value).
+
+    Returns
+    -------
+    DataFrame
+        Index: the subjects (sorted), columns: ``gestures`` in order.
+    """
+    t = trials[trials["gesture"].astype(str).isin(gestures)]
+    means = t.assign(_v=pd.to_numeric(t[column], errors="coerce").astype(float)).groupby(
+        ["subject", t["gesture"].astype(str)])["_v"].mean()
+    wide = means.unstack("gesture") if len(means) else pd.DataFrame()
+    return wide.reindex(index=sorted(trials["subject"].unique()), columns=gestures)
+
+
+def gesture_anova(trials: pd.DataFrame, gestures: list[str],
+                  column: str = "correct") -> pd.DataFrame:
+    """One-way repeated-measures ANOVA over the gestures of each user's accuracy per gesture
+    (:func:`subject_accuracy`), users missing a gesture left out (listwise).
+
+    Returns
+    -------
+    DataFrame
+        :func:`handlab.analysis.stats.rm_anova`'s table (one row, effect ``gesture``).
+
+    Raises
+    ------
+    StatsError
+        Fewer than 2 gestures or 2 complete users, or no error variance (every user shows the
+        same accuracies).
+    """
+    from handlab.analysis.stats import StatsError, rm_anova
+
+    wide = subject_accuracy(trials, gestures, column)
+    present = [g for g in gestures if wide[g].notna().any()]
+    if len(present) < 2:
+        raise StatsError(f"{len(present)} gesture(s) with trials; comparing gestures needs 2")
+    long = (wide[present].rename_axis(index="subject").reset_index()
+            .melt(id_vars="subject", var_name="gesture", value_name="accuracy"))
+    return rm_anova(long, dv="accuracy", subject="subject", within="gesture",
+                    missing="listwise")
 
 
 def confusion_matrix(trials: pd.DataFrame, gestures: list[str]) -> pd.DataFrame:
@@ -226,6 +286,32 @@ def _gesture_rows(ctx: ReportContext) -> pd.DataFrame:
     return ctx.label_subjects(trials)
 
 
+def _comparison_blocks(trials: pd.DataFrame, gestures: list[str], alpha: float) -> list[Block]:
+    """The comparison of the gestures across users (:func:`gesture_anova`), one paragraph per
+    accuracy measure."""
+    from handlab.analysis.apa import anova_sentences
+    from handlab.analysis.stats import StatsError
+
+    blocks: list[Block] = [heading(2, "Gestures compared across users"), paragraph(
+        "One-way repeated-measures ANOVA over the gestures of each user's accuracy per gesture "
+        "(users without a trial of every gesture left out); Greenhouse-Geisser-corrected where "
+        f"Mauchly's test rejects sphericity at alpha = {alpha:g} or cannot be computed.")]
+    for column, label in ACCURACY_MEASURES.items():
+        if column not in trials:
+            continue
+        try:
+            table = gesture_anova(trials, gestures, column)
+        except StatsError as exc:
+            blocks.append(paragraph(f"{label.capitalize()}: not computed ({exc})."))
+            continue
+        n = table.attrs["n_subjects"]
+        left = table.attrs["excluded_subjects"]
+        who = f"{n} users" + (f"; left out (a gesture missing): {', '.join(left)}" if left else "")
+        blocks.append(paragraph(f"{label.capitalize()} ({who}): "
+                                + " ".join(anova_sentences(table, label, alpha))))
+    return blocks
+
+
 def gesture_accuracy_section(ctx: ReportContext) -> list[Block]:
     """Section ``gesture-accuracy``: methods, the ELM training and testing accuracy per user
     (``gesture-calibration`` summaries), Table I (trial and sample accuracy per user and
@@ -280,6 +366,8 @@ def gesture_accuracy_section(ctx: ReportContext) -> list[Block]:
                             f"({_pct(acc.get(worst, float('nan')))} of trials); by sample "
                             f"accuracy: {sworst} "
                             f"({_pct(sacc.get(sworst, float('nan')))} of samples)."))
+    blocks += _comparison_blocks(trials, gestures,
+                                 float(proto.get("analysis", {}).get("alpha", 0.05)))
     cm = confusion_matrix(trials, gestures)
     cm_rows = []
     for g in gestures:

@@ -7,6 +7,14 @@ subjects), the inter-session verification (F_EMG next to F_FSR per object of the
 ``verification`` phase; the paper's Fig. 6), the reference forces, and the AAN trials (F_FSR,
 F_EMG, F_ref and the per-finger assistive force; the paper's Fig. 9) with the share of the
 reference force the glove supplied. Objects are those of the data, in first-seen order.
+
+The paper's comparison (Table 2: "RBFNN is more precise than BPNN"), which the paper states
+from the MSE values without a test, is decided here across subjects
+(:func:`estimator_comparison`): per object of the ``comparison`` phase, and over all its
+objects, each subject's RBF MSE against its BP MSE (the mean over the subject's trials of the
+object; for "all objects" the mean over the subject's objects) by a paired t-test and a
+Wilcoxon signed-rank test (two-sided, :func:`handlab.analysis.stats.paired_tests`). The power
+analysis (:mod:`handlab.analysis.power_tests`) repeats exactly these tests.
 """
 
 from __future__ import annotations
@@ -20,7 +28,8 @@ from handlab.analysis.render import Block, heading, paragraph
 from handlab.analysis.sections import ReportContext
 from handlab.sessions.store import StoreReader
 
-__all__ = ["aan_grasp_section", "mse_table"]
+__all__ = ["aan_grasp_section", "mse_table", "mse_by_subject", "estimator_comparison",
+           "ALL_OBJECTS"]
 
 _KINDS = ("estimator-calibration", "grasp-estimate", "reference-force", "aan-grasp")
 
@@ -44,6 +53,61 @@ def mse_table(trials: pd.DataFrame, phase: str) -> pd.DataFrame:
                      "mean F_FSR (N)": _ms(g["mean_f_fsr_n"], 2),
                      "mean F_EMG (N)": _ms(g["mean_f_emg_n"], 2), "n": str(len(g))})
     return pd.DataFrame(rows)
+
+
+#: The ``object`` label of the comparison over all objects of a phase.
+ALL_OBJECTS = "all objects"
+
+
+def mse_by_subject(trials: pd.DataFrame, phase: str = "comparison") -> pd.DataFrame:
+    """Each subject's MSE of the RBF and of the BP network per object of ``phase`` (mean over
+    the subject's trials of the object), and over all objects (mean of the subject's objects).
+
+    Returns
+    -------
+    DataFrame
+        Columns ``object`` (the phase's objects in first-seen order, then
+        :data:`ALL_OBJECTS`), ``subject``, ``rbf``, ``bp`` (N^2); no row without both values.
+    """
+    t = trials[trials["phase"] == phase] if "phase" in trials else trials.iloc[0:0]
+    cols = ["object", "subject", "rbf", "bp"]
+    if t.empty:
+        return pd.DataFrame(columns=cols)
+    t = t.assign(rbf=pd.to_numeric(t["mse_rbf_n2"], errors="coerce"),
+                 bp=pd.to_numeric(t["mse_bp_n2"], errors="coerce")).dropna(subset=["rbf", "bp"])
+    per = t.groupby(["object", "subject"], sort=False)[["rbf", "bp"]].mean().reset_index()
+    order = list(dict.fromkeys(t["object"]))
+    per["object"] = pd.Categorical(per["object"], categories=order)
+    per = per.sort_values(["object", "subject"]).assign(object=lambda d: d["object"].astype(str))
+    overall = (per.groupby("subject")[["rbf", "bp"]].mean().reset_index()
+               .assign(object=ALL_OBJECTS))
+    return pd.concat([per, overall], ignore_index=True)[cols]
+
+
+def estimator_comparison(trials: pd.DataFrame, phase: str = "comparison") -> list[str]:
+    """One sentence per object of ``phase`` (and over all objects): the subjects' mean RBF and
+    BP MSE and the paired t-test and Wilcoxon test across subjects."""
+    from handlab.analysis.apa import p_clause as p
+    from handlab.analysis.stats import StatsError, paired_tests
+
+    per = mse_by_subject(trials, phase)
+    out = []
+    for obj, g in per.groupby("object", sort=False):
+        if len(g) < 2:
+            out.append(f"{obj}: {len(g)} subject with both MSEs; a paired test needs 2.")
+            continue
+        try:
+            r = paired_tests(g["rbf"].to_numpy(float), g["bp"].to_numpy(float))
+        except (StatsError, ValueError) as exc:
+            out.append(f"{obj}: the paired tests could not be computed ({exc}).")
+            continue
+        verdict = "lower" if r["mean_x"] < r["mean_y"] else "not lower"
+        out.append(f"{obj} ({r['n']} subjects): RBF MSE M = {r['mean_x']:.3f} N² "
+                   f"(SD {r['sd_x']:.3f}) is {verdict} than BP M = {r['mean_y']:.3f} N² "
+                   f"(SD {r['sd_y']:.3f}); paired t-test t({r['df']}) = {r['t']:.2f}, "
+                   f"{p(r['p_t'])}; Wilcoxon signed-rank W = {r['w_stat']:.1f}, "
+                   f"{p(r['p_wilcoxon'])}.")
+    return out
 
 
 def _table(df: pd.DataFrame, caption: str) -> Block:
@@ -134,6 +198,11 @@ def aan_grasp_section(ctx: ReportContext) -> list[Block]:
                _table(mse_table(trials, "comparison"),
                       "Table 2: MSE of the RBF and BP networks per object (online, "
                       "against F_FSR; mean ± SD over subjects)")]
+    comparison = estimator_comparison(trials, "comparison")
+    if comparison:
+        blocks.append(paragraph("RBF against BP across subjects (paired t-test and Wilcoxon "
+                                "signed-rank test of each subject's MSE):"))
+        blocks.append(Block("list", items=comparison))
     blocks += [heading(2, "Inter-session verification"),
                _table(mse_table(trials, "verification"),
                       "F_EMG against F_FSR while grasping; where the FSR contact is poor, "

@@ -13,6 +13,16 @@ Fig. 6a), the C and gamma chosen by the grid search, and two figures: the learni
 the tables. ``success_ratios.csv`` next to the report holds every ratio (the
 ``motion-pattern-svm`` rows of the trials table) with the float format of
 :mod:`handlab.analysis.export`.
+
+The paper's comparison of the clusterings ("testees could achieve higher training success
+ratios with clustering II, [but] clustering II obtained lower proof ratios than clustering
+I"), stated without a test, is decided here across subjects (:func:`clustering_comparison`):
+each subject's mean success ratio over the patterns (unweighted, as in Fig. 6a) of the session
+shown in the Table 6 layout, proof (I,III) against (II,III) and training (I) against (II), by a
+paired t-test and a Wilcoxon signed-rank test (two-sided,
+:func:`handlab.analysis.stats.paired_tests`); every subject of the store takes part (the
+section does not split healthy subjects from amputees). The power analysis
+(:mod:`handlab.analysis.power_tests`) repeats exactly these tests.
 """
 
 from __future__ import annotations
@@ -32,7 +42,8 @@ from handlab.analysis.sections import ReportContext
 from handlab.analysis.store_io import PATTERN_COLUMNS
 
 __all__ = ["motion_patterns_section", "TABLE6_ROWS", "TRANSIENT_ROWS", "table6",
-           "session_means", "table6_session"]
+           "session_means", "table6_session", "COMPARISONS", "shown_row_means",
+           "clustering_comparison"]
 
 #: Rows of the paper's Table 6, in order.
 TABLE6_ROWS = ("(I)", "(II)", "(I,III)", "(II,III)")
@@ -110,6 +121,59 @@ def session_means(trials: pd.DataFrame) -> pd.DataFrame:
     out = g.agg(["mean", "count"]).reset_index()
     out = out.rename(columns={"mean": "mean_success_pct", "count": "n_patterns"})
     out["mean_success_pct"] *= 100.0
+    return out
+
+
+#: The clusterings compared across subjects: (row, row, what the rows are).
+COMPARISONS = (("(I,III)", "(II,III)", "proof"), ("(I)", "(II)", "training"))
+
+
+def shown_row_means(trials: pd.DataFrame, wanted: int) -> pd.DataFrame:
+    """Each subject's mean success ratio over the patterns (0-1, unweighted) per row, in the
+    session :func:`table6_session` shows for it.
+
+    Returns
+    -------
+    DataFrame
+        Index: the subjects (sorted); columns: the rows present (NaN where a subject's shown
+        session has no value of the row).
+    """
+    t = _svm_rows(trials)
+    if t.empty:
+        return pd.DataFrame()
+    shown = {s: table6_session(t, s, wanted)[0] for s in t["subject"].unique()}
+    t = t[t["session_index"] == t["subject"].map(shown)]
+    return (t.groupby(["subject", "row"])["success_ratio"].mean().unstack("row")
+            .reindex(index=sorted(shown)))
+
+
+def clustering_comparison(trials: pd.DataFrame, wanted: int) -> list[str]:
+    """One sentence per comparison of :data:`COMPARISONS`: the subjects' mean success ratios
+    of the two rows in their shown session, a paired t-test and a Wilcoxon test."""
+    from handlab.analysis.apa import p_clause as p
+    from handlab.analysis.stats import StatsError, paired_tests
+
+    means = shown_row_means(trials, wanted)
+    out = []
+    for a, b, what in COMPARISONS:
+        if a not in means or b not in means:
+            continue
+        both = means[[a, b]].dropna()
+        if len(both) < 2:
+            out.append(f"{what.capitalize()} {a} against {b}: {len(both)} subject with both "
+                       "rows; a paired test needs 2.")
+            continue
+        try:
+            r = paired_tests(both[a].to_numpy(float), both[b].to_numpy(float))
+        except (StatsError, ValueError) as exc:
+            out.append(f"{what.capitalize()} {a} against {b}: the paired tests could not be "
+                       f"computed ({exc}).")
+            continue
+        out.append(f"{what.capitalize()} {a} M = {100 * r['mean_x']:.2f} % (SD "
+                   f"{100 * r['sd_x']:.2f}) against {b} M = {100 * r['mean_y']:.2f} % (SD "
+                   f"{100 * r['sd_y']:.2f}), {r['n']} subjects: paired t-test t({r['df']}) = "
+                   f"{r['t']:.2f}, {p(r['p_t'])}; Wilcoxon signed-rank W = "
+                   f"{r['w_stat']:.1f}, {p(r['p_wilcoxon'])}.")
     return out
 
 
@@ -323,6 +387,13 @@ def motion_patterns_section(ctx: ReportContext) -> list[Block]:
         pv = pv.reindex(index=[r for r in (*TABLE6_ROWS, *TRANSIENT_ROWS) if r in pv.index])
         blocks.append(_table_block(pv, f"Subject {s}: mean success ratio (%) by session",
                                    "row"))
+    comparison = clustering_comparison(svm, wanted_session)
+    if comparison:
+        blocks.append(heading(2, "Clusterings compared across subjects"))
+        blocks.append(paragraph("Each subject's mean success ratio over the patterns in the "
+                                "session shown in the Table 6 layout; paired t-test and "
+                                "Wilcoxon signed-rank test across subjects."))
+        blocks.append(Block("list", items=comparison))
     chosen = (svm.groupby(["subject", "session_index", "training"], sort=True)
               [["C", "gamma", "cv_accuracy"]].first().reset_index())
     blocks.append(heading(2, "SVM parameters chosen by the grid search"))

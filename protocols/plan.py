@@ -5,7 +5,14 @@ Blocks run in file order. Inside a block the cells of the factors' cross product
 ``subject_index mod n`` of a balanced Latin square, so each cell appears once in each position
 across ``n`` subjects and, for even ``n``, each cell follows every other once) or
 ``permutation`` (permutation number ``subject_index mod n!`` of the cells, in lexicographic
-order). Each cell runs ``repetitions`` times, and each run is the block's list of trials; a rest
+order). A subject's position in the study (``subject_index`` above) is its index among the
+session's subjects plus ``first_position`` (a session script's ``[subjects] first_position``,
+default 0), so that a study run as several sessions, one subject each (a population of a
+power analysis, or subjects recorded on different days), still gets every row of the square:
+the session's k-th subject is subject ``first_position + k`` of the study. Every order is
+seeded by that position (and the session seed), never by the subject's id; the simulated
+subject and its worlds stay seeded by the session seed and the subject's index in the session
+(:attr:`PlanEntry.subject_index`). Each cell runs ``repetitions`` times, and each run is the block's list of trials; a rest
 follows each run when ``rest_after_s > 0``.
 
 The size of a plan is known before it is expanded (:func:`plan_size`): blocks x cells x
@@ -38,9 +45,10 @@ __all__ = ["PlanEntry", "expand_plan", "balanced_latin_square", "cell_order", "b
 class PlanEntry:
     """One trial of the expanded plan.
 
-    ``index`` is the position in the whole session (all subjects); ``trial`` the 1-based number
-    of this trial within its block for this subject (a rest carries the number of the trial it
-    follows).
+    ``index`` is the position in the whole session (all subjects); ``subject_index`` the
+    subject's index in the session (0-based; the counterbalanced orders use the position in the
+    study, ``first_position + subject_index``); ``trial`` the 1-based number of this trial
+    within its block for this subject (a rest carries the number of the trial it follows).
     """
 
     index: int
@@ -113,7 +121,8 @@ def _lexicographic_permutation(n: int, k: int) -> list[int]:
 
 
 def cell_order(block: Block, n_cells: int, subject_index: int, seed: int) -> list[int]:
-    """Order of the block's cells for one subject."""
+    """Order of the block's cells for the subject at position ``subject_index`` of the study
+    (0-based)."""
     if block.order == "fixed" or n_cells <= 1:
         return list(range(n_cells))
     if block.order == "random":
@@ -197,8 +206,21 @@ def plan_problems(protocol: Protocol, n_subjects: int = 1, *,
            "session, or fewer repetitions)")
 
 
-def expand_plan(protocol: Protocol, subjects: list[str], seed: int) -> list[PlanEntry]:
+def expand_plan(protocol: Protocol, subjects: list[str], seed: int, *,
+                first_position: int = 0) -> list[PlanEntry]:
     """Expand ``protocol`` for ``subjects`` into the session's ordered trials.
+
+    Parameters
+    ----------
+    protocol : Protocol
+    subjects : list of str
+        The session's subject ids, in order.
+    seed : int
+        The session seed (``random`` orders).
+    first_position : int, default 0
+        The study position (0-based) of ``subjects[0]``; subject ``k`` is at position
+        ``first_position + k``, which chooses its Latin-square row, its permutation and seeds
+        its ``random`` orders.
 
     The entries of one block share the nested values (lists, tables) of their trial's ``spec``:
     treat a plan entry as read-only.
@@ -207,8 +229,14 @@ def expand_plan(protocol: Protocol, subjects: list[str], seed: int) -> list[Plan
     ------
     ProtocolError
         The plan would have more than :data:`~handlab.protocols.bounds.MAX_PLAN_ENTRIES`
-        entries (checked before anything is expanded).
+        entries (checked before anything is expanded), or ``first_position`` is not a whole
+        number >= 0.
     """
+    if (isinstance(first_position, bool) or not isinstance(first_position, int)
+            or first_position < 0):
+        raise ProtocolError(f"subjects.first_position: expected a whole number >= 0 (the "
+                            f"first subject's 0-based position in the study); got "
+                            f"{first_position!r}")
     for problem in plan_problems(protocol, len(subjects)):
         raise ProtocolError(problem)
     entries: list[PlanEntry] = []
@@ -220,7 +248,7 @@ def expand_plan(protocol: Protocol, subjects: list[str], seed: int) -> list[Plan
                 cells = [{}]
             specs = [(spec.kind, spec.model_dump(mode="json")) for spec in block.trials]
             trial_no = 0
-            for c in cell_order(block, len(cells), s_idx, seed):
+            for c in cell_order(block, len(cells), first_position + s_idx, seed):
                 for rep in range(1, block.repetitions + 1):
                     for kind, dumped in specs:
                         trial_no += 1

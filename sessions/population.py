@@ -6,7 +6,8 @@ that the population grows subject by subject and survives interruption.
 
 Layout of a population folder::
 
-    population.json          identity: session script sha256, protocol sha256, seed, size
+    population.json          identity: session script sha256, protocol sha256, seed, size,
+                             and the sha256 of the simulator (the code that runs a subject)
     protocol.toml            the protocol, copied (every subject's script names this file)
     subjects/000001/         one finished subject: session.toml, store.sqlite, and what the
                              caller's ``after`` hook wrote there (e.g. the analysis rows)
@@ -26,13 +27,16 @@ address (``tcp://host:port``); with Dask the population folder must be on a file
 every worker can write.
 
 Counterbalancing across subjects (``order = "latin-square"`` or ``"permutation"``) needs the
-subject's position in the session; every population subject runs as the only subject of its
-session, so it gets the first order of such a block (``order = "random"`` blocks still differ,
-by the subject's seed).
+subject's position in the study: every population subject runs as the only subject of its
+session, whose script says ``[subjects] first_position`` = the script's own (default 0) plus
+the subject's index, so population subject ``i`` gets the Latin-square row (the permutation,
+the ``random`` order) of subject ``first_position + i``, as it would in one session of all the
+subjects.
 """
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import logging
@@ -52,13 +56,14 @@ from .schema import load_session
 
 __all__ = ["PopulationSummary", "population_identity", "subject_seed", "subject_id",
            "subject_script", "simulate_population", "finished_subjects", "subject_folder",
-           "POPULATION_FILE", "MAX_LOSSES"]
+           "POPULATION_FILE", "MAX_LOSSES", "simulator_sha256"]
 
 logger = logging.getLogger(__name__)
 
 #: The identity file of a population folder.
 POPULATION_FILE = "population.json"
-_FORMAT = 1
+#: 2: subjects run at their position in the study (``subjects.first_position``)
+_FORMAT = 2
 #: How many times one subject may be lost (its worker died) before the sweep gives up.
 MAX_LOSSES = 3
 _SEED_MASK = 2**63 - 1
@@ -85,10 +90,40 @@ def _sha256(text: str) -> str:
     return hashlib.sha256(text.encode()).hexdigest()
 
 
+#: The code whose behaviour makes a population, relative to the package root: the simulated
+#: subjects and devices, the trial kinds, the models, the runner, and the analysis rows
+#: written beside each subject. A population simulated by other code is another population.
+_SIMULATOR_CODE = ("models", "devices", "protocols", "sessions/runner.py", "sessions/rig.py",
+                   "sessions/schema.py", "sessions/store.py", "sessions/drivers.py",
+                   "sessions/population.py", "analysis/store_io.py", "analysis/power.py")
+
+
+@functools.lru_cache(maxsize=1)
+def simulator_sha256() -> str:
+    """sha256 of the source of the code that simulates a population subject (every ``.py``
+    file of :data:`_SIMULATOR_CODE`, by relative path and content, in sorted order), as it was
+    when this module was imported (close to when the code that runs was loaded; a worker
+    process inherits its parent's value or computes its own when it imports this module)."""
+    return _code_sha256(Path(__file__).resolve().parents[1])
+
+
+def _code_sha256(root: Path) -> str:
+    files: list[Path] = []
+    for part in _SIMULATOR_CODE:
+        path = root / part
+        files += sorted(path.rglob("*.py")) if path.is_dir() else [path]
+    h = hashlib.sha256()
+    for f in sorted(files, key=lambda f: f.relative_to(root).as_posix()):
+        h.update(f.relative_to(root).as_posix().encode() + b"\0")
+        h.update(f.read_bytes() + b"\0")
+    return h.hexdigest()
+
+
 def population_identity(session_path: str | Path, n_subjects: int,
                         seed: int | None = None) -> dict[str, Any]:
     """What identifies a population: the session script's and the protocol's sha256, the seed
-    (the script's unless ``seed`` is given) and the number of subjects.
+    (the script's unless ``seed`` is given), the number of subjects and the simulator's sha256
+    (:func:`simulator_sha256`).
 
     Raises
     ------
@@ -105,7 +140,8 @@ def population_identity(session_path: str | Path, n_subjects: int,
     return {"format": _FORMAT, "session_sha256": loaded.sha256,
             "protocol_sha256": loaded.protocol.sha256,
             "seed": int(loaded.model.session.seed if seed is None else seed),
-            "n_subjects": int(n_subjects), "study": loaded.model.session.study,
+            "n_subjects": int(n_subjects), "simulator_sha256": simulator_sha256(),
+            "study": loaded.model.session.study,
             "protocol_id": loaded.protocol.model.protocol.id}
 
 
@@ -131,8 +167,9 @@ def subject_script(session_text: str, index: int, seed: int, protocol_path: str)
 
     The original script (its text ``session_text``) with ``session.id``
     ``population-<i + 1>``, ``session.seed`` :func:`subject_seed` ``(seed, index)``,
-    ``session.protocol`` ``protocol_path``, ``subjects.ids`` ``[subject_id(index)]``, and
-    no ``session.store``; every other table (devices, safety, schedule) is kept.
+    ``session.protocol`` ``protocol_path``, ``subjects.ids`` ``[subject_id(index)]``,
+    ``subjects.first_position`` the script's (default 0) plus ``index`` (its counterbalancing
+    position in the study), and no ``session.store``; every other table (devices, safety, schedule) is kept.
     """
     data = tomllib.loads(session_text)
     session = dict(data.get("session", {}))
@@ -141,6 +178,7 @@ def subject_script(session_text: str, index: int, seed: int, protocol_path: str)
                    protocol=protocol_path)
     subjects = dict(data.get("subjects", {}))
     subjects["ids"] = [subject_id(index)]
+    subjects["first_position"] = int(subjects.get("first_position", 0)) + int(index)
     data.update(session=session, subjects=subjects)
     lines = [f"# Population subject {index + 1} (0-based index {index}) of a handlab power "
              "sweep; generated from the session script."]
@@ -159,6 +197,7 @@ class _SubjectTask:
     folder: str
     script: str
     after: Callable[[Path, Path], None] | None = None
+    simulator: str = ""        # the sweep's simulator_sha256(): a worker must run the same code
 
 
 def _simulate_subject(task: _SubjectTask) -> int:
@@ -171,6 +210,10 @@ def _simulate_subject(task: _SubjectTask) -> int:
 
     from .runner import run_session
 
+    if task.simulator and task.simulator != simulator_sha256():
+        raise RunError(f"population subject {task.index + 1}: this worker's handlab simulates "
+                       f"with other code (sha256 {simulator_sha256()[:12]}) than the sweep's "
+                       f"({task.simulator[:12]}); install the same handlab on every worker")
     final = subject_folder(task.folder, task.index)
     if final.is_dir():
         return task.index
@@ -228,9 +271,12 @@ def _check_identity(folder: Path, identity: dict[str, Any]) -> bool:
     except (OSError, ValueError) as exc:
         raise RunError(f"{str(path)!r} cannot be read ({exc}); it is not a population "
                        "identity file") from None
-    for key, what in (("session_sha256", "session script (sha256)"),
+    for key, what in (("format", "format (how its subjects' sessions are generated)"),
+                      ("session_sha256", "session script (sha256)"),
                       ("protocol_sha256", "protocol (sha256)"), ("seed", "seed"),
-                      ("n_subjects", "population size (--population)")):
+                      ("n_subjects", "population size (--population)"),
+                      ("simulator_sha256", "simulator (the sha256 of the handlab code that "
+                                           "simulates its subjects)")):
         if stored.get(key) != identity[key]:
             have, want = stored.get(key), identity[key]
             if key.endswith("sha256"):
@@ -314,7 +360,8 @@ def simulate_population(session_path: str | Path, folder: str | Path, n_subjects
     summary = PopulationSummary(folder, identity, reused=sorted(done),
                                 engine=_engine_name(n_workers, scheduler))
     tasks = [_SubjectTask(i, str(folder), subject_script(loaded.text, i, identity["seed"],
-                                                         str(protocol_copy)), after)
+                                                         str(protocol_copy)), after,
+                          identity["simulator_sha256"])
              for i in todo]
     if not tasks:
         return summary
@@ -440,3 +487,6 @@ def _run_dask(tasks: Sequence[_SubjectTask], scheduler: str, summary: Population
     finally:
         client.close()
     summary.simulated.sort()
+
+
+simulator_sha256()      # at import: the code this process loads, not what the disk holds later

@@ -165,7 +165,8 @@ def run_session(session_path: str | Path, *, store_path: str | Path | None = Non
                 say(f"attempt at plan entry {idx} was interrupted: marked aborted, runs again")
         else:
             seed = sm.session.seed if seed is None else int(seed)
-            plan = expand_plan(proto.model, subjects, seed)
+            plan = expand_plan(proto.model, subjects, seed,
+                               first_position=sm.subjects.first_position)
             aborted = []
         rig = SessionRig(proto.model, dict(sm.devices), seed, safety=sm.safety,
                          real_subjects=not sm.subjects.simulated)

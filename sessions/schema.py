@@ -158,6 +158,11 @@ class SubjectsSpec(Frozen):
     """
 
     ids: list[_SubjectId] = Field(min_length=1, max_length=MAX_SUBJECTS)
+    #: the 0-based position in the study of ``ids[0]`` (``ids[k]`` is at ``first_position +
+    #: k``): chooses the counterbalanced orders of the plan (:mod:`handlab.protocols.plan`)
+    first_position: Annotated[int, _number("a whole number >= 0 (the first subject's 0-based "
+                                           "position in the study)"),
+                              Field(ge=0, le=MAX_INTEGER)] = 0
     simulated: bool = False
     cohort: Literal["default"] = "default"
     #: optional facts per subject id (:class:`SubjectFacts`)

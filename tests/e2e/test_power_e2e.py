@@ -112,3 +112,31 @@ def test_pilot_power_from_a_finished_store(short_session, tmp_path, capsys):
     md = (out / "power.md").read_text()
     assert "pingouin" in md and "FTestPowerF2" in md and "noncentral F" in md
     assert read_manifest(out)["kind"] == "power"
+
+
+def test_power_of_the_gesture_study_on_a_tiny_population(short_session, examples_dir, tmp_path,
+                                                         capsys):
+    """A study with a new power builder: the one-way RM ANOVA over gestures (4 gesture trials
+    per gesture instead of 50, 4 training repetitions instead of 10)."""
+    proto = tmp_path / "gesture-short.toml"
+    text = (short_session.library_dir / "gesture-elm.toml").read_text()
+    text = short_session.replace_once(text, "repetitions = 50", "repetitions = 4")
+    proto.write_text(short_session.replace_once(text, "repetitions = 10 ", "repetitions = 4 "))
+    script = (examples_dir / "gesture-elm-dry-run.toml").read_text()
+    session = tmp_path / "session.toml"
+    session.write_text(short_session.replace_once(
+        script, 'protocol = "../../protocols/library/gesture-elm.toml"', f'protocol = "{proto}"'))
+    out = tmp_path / "out"
+    assert main(["power", str(session), "--population", "4", "--n", "3", "--draws", "20",
+                 "--workers", "2", "--out", str(out), "--json"]) == 0
+    captured = capsys.readouterr()
+    records = json.loads(captured.out)
+    assert {(r["analysis"], r["effect"], r["n"], r["draws"]) for r in records} == {
+        (f"anova {m} over gestures", "gesture", 3, 20) for m in ("trial accuracy",
+                                                                 "sample accuracy")}
+    assert all(r["ci_low"] <= r["power"] <= r["ci_high"] for r in records)
+    assert "'gripper-commands' decides nothing across subjects" in (out / "power.md").read_text()
+    rows = pd.concat(pd.read_csv(p) for p in sorted((tmp_path / "out.population").glob(
+        "subjects/*/rows.csv")))
+    assert set(rows["subject"]) == {f"pop-{i:06d}" for i in range(1, 5)}
+    assert not rows["amputee"].any()

@@ -97,6 +97,56 @@ def test_another_population_in_the_folder_is_refused(tiny: Path, tmp_path: Path)
         simulate_population(tiny, folder, 5, seed=8, workers=1)
 
 
+def test_a_population_of_other_simulator_code_is_refused(tiny: Path, tmp_path: Path):
+    from handlab.sessions.population import simulator_sha256
+
+    folder = tmp_path / "population"
+    folder.mkdir()
+    identity = population_identity(tiny, 3)
+    assert identity["simulator_sha256"] == simulator_sha256()
+    (folder / POPULATION_FILE).write_text(json.dumps(identity | {"simulator_sha256": "ab" * 32}))
+    with pytest.raises(RunError, match=r"its simulator \(the sha256 of the handlab code that "
+                                       r"simulates its subjects\) is abababababab, this "
+                                       rf"sweep's is {simulator_sha256()[:12]}"):
+        simulate_population(tiny, folder, 3, workers=1)
+
+
+def test_the_simulator_hash_follows_the_simulating_code_only(tmp_path: Path):
+    import shutil
+
+    import handlab.sessions.population as population
+
+    root = Path(population.__file__).resolve().parents[1]
+    copy = tmp_path / "handlab"
+    for part in population._SIMULATOR_CODE + ("sessions/cli",):
+        src = root / part
+        if src.is_dir():
+            shutil.copytree(src, copy / part, ignore=shutil.ignore_patterns("__pycache__"))
+        else:
+            (copy / part).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(src, copy / part)
+    base = population._code_sha256(copy)
+    assert base == population.simulator_sha256()          # the same files, the same hash
+    cli = copy / "sessions" / "cli" / "__init__.py"
+    cli.write_text(cli.read_text() + "\n# a comment\n")
+    assert population._code_sha256(copy) == base           # the CLI does not simulate
+    world = copy / "devices" / "sim" / "world.py"
+    world.write_text(world.read_text() + "\n# a comment\n")
+    assert population._code_sha256(copy) != base
+
+
+def test_a_worker_running_other_code_refuses_the_subject(tiny: Path, tmp_path: Path):
+    from handlab.sessions import population
+
+    task = population._SubjectTask(0, str(tmp_path), subject_script(
+        Path(tiny).read_text(), 0, 7, str(tiny)), None, "cd" * 32)
+    with pytest.raises(RunError, match=r"population subject 1: this worker's handlab simulates "
+                                       r"with other code \(sha256 [0-9a-f]{12}\) than the "
+                                       r"sweep's \(cdcdcdcdcdcd\); install the same handlab"):
+        population._simulate_subject(task)
+    assert not any(tmp_path.iterdir())                    # nothing written
+
+
 def test_a_folder_that_is_not_a_population_is_refused(tiny: Path, tmp_path: Path):
     (tmp_path / "notes.txt").write_text("mine")
     with pytest.raises(RunError, match="is not empty and holds no population.json"):
@@ -204,3 +254,85 @@ def test_an_unreachable_scheduler_is_a_clear_error(tiny: Path, tmp_path: Path):
             RunError, match=r"--scheduler tcp://127\.0\.0\.1:9: cannot reach a Dask "
                             "scheduler there"):
         simulate_population(tiny, tmp_path / "p", 2, scheduler="tcp://127.0.0.1:9")
+
+
+# -- counterbalancing: each population subject at its own position in the study ----------------
+
+def _latin_session(short_session, folder: Path) -> Path:
+    """The tiny session with its objects in Latin-square order (3 objects: 6 rows)."""
+    path = _tiny_session(short_session, folder)
+    proto = folder / "short-protocol.toml"
+    proto.write_text(short_session.replace_once(proto.read_text(), 'order = "fixed"',
+                                                'order = "latin-square"'))
+    return path
+
+
+def _object_orders(plan) -> dict[str, list[str]]:
+    out: dict[str, list[str]] = {}
+    for e in plan:
+        if e.kind == "track-force-levels":
+            objects = out.setdefault(e.subject, [])
+            if e.conditions["object"] not in objects:
+                objects.append(e.conditions["object"])
+    return out
+
+
+def test_population_subjects_get_the_latin_square_rows_of_their_positions(short_session,
+                                                                          tmp_path: Path):
+    from handlab.protocols.plan import balanced_latin_square, expand_plan
+
+    loaded = load_session(_latin_session(short_session, tmp_path))
+    objects = list(loaded.protocol.model.blocks[-1].factors["object"])
+    square = balanced_latin_square(len(objects))
+    assert len(square) == 6
+    # one session of 8 subjects: the reference
+    ids = [f"sim-{k:02d}" for k in range(8)]
+    together = _object_orders(expand_plan(loaded.protocol.model, ids, 5))
+    for i in range(8):
+        script = tmp_path / f"s{i}.toml"
+        script.write_text(subject_script(loaded.text, i, 7, str(loaded.protocol.path)))
+        one = load_session(script)
+        assert one.model.subjects.first_position == i
+        plan = expand_plan(one.protocol.model, list(one.model.subjects.ids), 5,
+                           first_position=one.model.subjects.first_position)
+        assert {e.subject_index for e in plan} == {0}          # session-local index unchanged
+        order = _object_orders(plan)[subject_id(i)]
+        assert order == [objects[c] for c in square[i % 6]] == together[f"sim-{i:02d}"]
+
+
+def test_a_normal_session_keeps_its_orders_and_first_position_shifts_them(short_session,
+                                                                         tmp_path: Path):
+    from handlab.protocols.plan import expand_plan
+
+    loaded = load_session(_latin_session(short_session, tmp_path))
+    assert loaded.model.subjects.first_position == 0
+    proto, ids = loaded.protocol.model, list(loaded.model.subjects.ids)
+    assert expand_plan(proto, ids, 3) == expand_plan(proto, ids, 3, first_position=0)
+    shifted = _object_orders(expand_plan(proto, ids, 3, first_position=2))
+    longer = _object_orders(expand_plan(proto, ["x-01", "x-02", *ids], 3))
+    assert [shifted[s] for s in ids] == [longer[s] for s in ids]
+
+
+@pytest.mark.parametrize("value, match", [
+    ("-1", "greater than or equal to 0"), ('"2"', "not a string"), ("1.5", "integer"),
+    ("true", "not true or false")])
+def test_first_position_is_validated(short_session, tmp_path: Path, value, match):
+    from handlab.protocols.errors import ProtocolError
+
+    path = _tiny_session(short_session, tmp_path)
+    text = path.read_text()
+    path.write_text(short_session.replace_once(text, "simulated = true",
+                                               f"simulated = true\nfirst_position = {value}"))
+    with pytest.raises(ProtocolError, match="subjects.first_position") as info:
+        load_session(path)
+    assert match in str(info.value)
+
+
+def test_expand_plan_refuses_a_negative_first_position(short_session, tmp_path: Path):
+    from handlab.protocols.errors import ProtocolError
+    from handlab.protocols.plan import expand_plan
+
+    loaded = load_session(_tiny_session(short_session, tmp_path))
+    with pytest.raises(ProtocolError, match=r"subjects.first_position: expected a whole number "
+                                            r">= 0 .*; got -3"):
+        expand_plan(loaded.protocol.model, ["sim-01"], 1, first_position=-3)
