@@ -27,7 +27,12 @@ _SIM_TEXT = (
     "population of {population} simulated subjects, and every test the protocol's report sections decide was "
     "run on each cohort as the report runs it: for an ANOVA, listwise deletion of subjects with "
     "a missing cell, then for an effect with more than 1 df the Greenhouse-Geisser-corrected p "
-    "where Mauchly's test rejects sphericity at α or cannot be computed, else the uncorrected p. "
+    "where Mauchly's test rejects sphericity at α or cannot be computed, else the uncorrected p; "
+    "for a paired comparison (decoders, compensation, RBF against BP MSE, clusterings) a "
+    "two-sided paired t-test and a Wilcoxon signed-rank test across the cohort's subjects; for "
+    "the ESF success ratios the section's test across objects: the cohort's grasps pooled per "
+    "object and condition, then a paired t-test and a Wilcoxon test across the objects grasped "
+    "under both conditions. "
     "Power is the share of cohorts with p < α = {alpha}; a cohort the analysis cannot be run on "
     "(fewer than 2 complete subjects, no error variance) counts as not significant and is "
     "reported as lost. Intervals: Clopper-Pearson 95 %.")
@@ -40,7 +45,11 @@ _PILOT_TEXT = (
     "pingouin: power_rm_anova for main effects, a one-way design on the levels' means with "
     "G*Power's f, the mean correlation between levels and ε (assumes equal variances and "
     "correlations; ignores the other factor); not given for interactions. Paired tests: "
-    "statsmodels TTestPower at the observed d_z (normal differences).")
+    "statsmodels TTestPower at the observed d_z (normal differences). ESF success ratios "
+    "(paired across objects, ratios pooled over the cohort): TTestPower with one pair per object "
+    "at d_z = mean difference / sqrt(τ² + s²/n), τ² the spread of the objects' true "
+    "differences and s² the per-subject variance of an object's difference, both from the pilot "
+    "(equal grasps per subject, independent subjects, normal differences across objects).")
 
 
 def _slug(text: str) -> str:
@@ -83,12 +92,56 @@ def _reach_sentence(table: pd.DataFrame, column: str) -> list[str]:
     return out
 
 
+def _num(x: Any, d: int = 2) -> str:
+    return "-" if x is None or (isinstance(x, float) and not math.isfinite(x)) else f"{x:.{d}f}"
+
+
+def _paper(r: Any) -> str:
+    parts = []
+    if math.isfinite(r.paper_mean):
+        parts.append(_num(r.paper_mean) + (f" ± {_num(r.paper_sd)}"
+                                           if math.isfinite(r.paper_sd) else ""))
+    if math.isfinite(r.paper_low) and math.isfinite(r.paper_high):
+        parts.append(f"[{_num(r.paper_low)}, {_num(r.paper_high)}]")
+    if r.paper_direction:
+        parts.append("> 0" if r.paper_direction > 0 else "< 0")
+    return " ".join(parts) or "-"
+
+
+def _calibration_blocks(calibration: pd.DataFrame, who: str) -> list[Block]:
+    rows, notes = [], []
+    for r in calibration.itertuples(index=False):
+        within = {True: "yes", False: "no"}.get(r.within_sd, "-")
+        sim = "-" if r.status != "ok" else (f"{_num(r.sim_mean)} ± {_num(r.sim_sd)}"
+                                           if math.isfinite(r.sim_sd) else _num(r.sim_mean))
+        mark = str(len(notes) + 1) if (r.note or r.status != "ok") else ""
+        rows.append([r.measure, r.condition, r.unit, _paper(r), sim, str(r.n_subjects), within,
+                     r.source, mark])
+        if mark:
+            notes.append(f"[{mark}] {r.measure}, {r.condition}: "
+                         + "; ".join(x for x in (r.status if r.status != "ok" else "", r.note)
+                                     if x))
+    return [heading(2, "Calibration against the paper"),
+            Block("table", text=f"Every figure the paper publishes beside the {who}'s: paper "
+                  "mean ± SD [range where the paper gives per-user values or a bound], or the "
+                  "sign it states (> 0, < 0: a direction); simulated mean ± between-subject SD "
+                  "over n subjects; within: |simulated - paper| <= the paper's SD, inside its "
+                  "range, or of the stated sign.",
+                  header=["measure", "condition", "unit", "paper", "simulated", "n", "within",
+                          "source", "note"], rows=rows),
+            *([Block("list", items=notes)] if notes else [])]
+
+
 def write_power_report(out: str | Path, *, title: str, simulated: pd.DataFrame | None = None,
                        pilot: pd.DataFrame | None = None, facts: dict[str, Any] | None = None,
-                       notes: list[str] | None = None, overwrite: bool = False) -> Path:
+                       notes: list[str] | None = None, overwrite: bool = False,
+                       calibration: pd.DataFrame | None = None) -> Path:
     """Write the power analysis into ``out``: ``power.csv`` (the simulated table, else the
-    pilot table), ``pilot.csv`` (when both), ``power.md``, ``power.html`` and
-    ``figures/power_<analysis>_<effect>.png``; return ``out``.
+    pilot table), ``pilot.csv`` (when both), ``calibration.csv`` (when given), ``power.md``,
+    ``power.html`` and ``figures/power_<analysis>_<effect>.png``; return ``out``.
+
+    The report opens with the calibration table when one is given; without a simulated or a
+    pilot table (a study whose sections decide nothing across subjects) it is the report.
 
     Parameters
     ----------
@@ -100,12 +153,17 @@ def write_power_report(out: str | Path, *, title: str, simulated: pd.DataFrame |
         ``draws``, ``population``, ``alpha``, ``seed``, ``pilot_n`` for the methods text.
     notes : list of str, optional
         Paragraphs added after the methods (sections without tests, the engine used...).
+    calibration : DataFrame, optional
+        :func:`handlab.analysis.calibration.calibration_table`'s table.
     """
     facts = dict(facts or {})
     blocks: list[Block] = [heading(1, title)]
     main = simulated if simulated is not None else pilot
-    if main is None:
-        raise ValueError("write_power_report needs a simulated or a pilot table")
+    if main is None and calibration is None:
+        raise ValueError("write_power_report needs a simulated, a pilot or a calibration table")
+    if calibration is not None:
+        blocks += _calibration_blocks(calibration, "pilot" if simulated is None and pilot
+                                      is not None else "simulated population")
     if simulated is not None:
         blocks.append(paragraph(_SIM_TEXT.format(**{k: facts.get(k, "?") for k in
                                                     ("draws", "population", "alpha")})))
@@ -134,9 +192,11 @@ def write_power_report(out: str | Path, *, title: str, simulated: pd.DataFrame |
                                    _fmt(r.eps_gg), _fmt(r.corr)] for r in pilot.itertuples()]))
         blocks.append(Block("list", items=["Smallest n reaching power (noncentral F) " + s
                                            for s in _reach_sentence(pilot, "power_ncf")]))
-    blocks.append(heading(2, "Power curves"))
+    if main is not None:
+        blocks.append(heading(2, "Power curves"))
     with atomic_output(out, kind="power", overwrite=overwrite, option="--overwrite") as tmp:
-        for (analysis, effect), g in main.groupby(["analysis", "effect"], sort=False):
+        groups = [] if main is None else main.groupby(["analysis", "effect"], sort=False)
+        for (analysis, effect), g in groups:
             curves: list[tuple[str, pd.DataFrame, str]] = []
             if simulated is not None:
                 curves.append(("simulation", simulated[(simulated["analysis"] == analysis)
@@ -153,7 +213,10 @@ def write_power_report(out: str | Path, *, title: str, simulated: pd.DataFrame |
             blocks.append(Block("figure", src=rel, alt=f"power curve, {analysis}, {effect}",
                                 text=f"Power of {analysis}, {effect}, against cohort size; "
                                 "dotted: 0.8 and 0.9."))
-        main.to_csv(tmp / "power.csv", index=False)
+        if main is not None:
+            main.to_csv(tmp / "power.csv", index=False)
+        if calibration is not None:
+            calibration.to_csv(tmp / "calibration.csv", index=False)
         if simulated is not None and pilot is not None:
             pilot.to_csv(tmp / "pilot.csv", index=False)
         (tmp / "power.md").write_text(render_md(blocks), encoding="utf-8")

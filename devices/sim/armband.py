@@ -8,6 +8,16 @@ reason plain NMF cannot reach the range limits in paper 004. The forearm angle g
 gravity-load rest activity to some channels (what posture compensation removes). EMG is
 synthesised at 200 Hz as band-limited noise scaled by the activations, quantised to the Myo's
 int8 range; the IMU reports the forearm orientation as a quaternion at 50 Hz.
+
+Cohort (:data:`COHORT_SPREADS`): the posture load (extra rest activity at gamma = pi/2 on
+three channels) is drawn from uniform(0.08, 0.16). Against paper 004's Table II a population of
+12 held the cursor 0.18 from the origin with the forearm horizontal and compensation off, where
+the paper has 0.25 ± 0.05; the paper explains that drift by the rest activity a sensor picks up
+when the forearm is held against gravity (section II-A, Fig. 5), which is what the load is.
+A load of uniform(0.12, 0.22) brought the hold to 0.26, but the target-acquisition study runs
+with the forearm horizontal too, and there NMF+LR's acquisition rate fell from 90.5 % (paper:
+92.08 ± 5.39) to 83.0 %, so the load was left as it was (``handlab power
+sessions/examples/{balance,target-acquisition}-dry-run.toml --population 12``).
 """
 
 from __future__ import annotations
@@ -18,8 +28,9 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from .myo_emg import MyoEmgStream
+from .spreads import Spread, spread_table
 
-__all__ = ["ArmbandProfile", "armband_cohort", "ArmbandWorld", "MOVEMENTS"]
+__all__ = ["ArmbandProfile", "COHORT_SPREADS", "armband_cohort", "ArmbandWorld", "MOVEMENTS"]
 
 MOVEMENTS = ("dof1+", "dof2+", "dof1-", "dof2-")
 
@@ -45,33 +56,70 @@ class ArmbandProfile:
         return asdict(self)
 
 
+#: Between-subject spreads of the armband (Myo) users of paper 004 (which gives none: 5
+#: subjects), in draw order. ``synergies``: each movement loads the channel ``centre`` (2 m +
+#: ``synergy_shift``) and its neighbours with ``synergy_amplitudes`` times a ``synergy_scale``
+#: draw, plus ``crosstalk`` on every channel.
+COHORT_SPREADS = spread_table({
+    "synergy_shift": Spread("integers", (0, 2), reason="the armband sits at one of two "
+                            "rotations over the muscles of each movement"),
+    "synergy_scale": Spread("uniform", (0.7, 1.0), reason="how strongly each of the three "
+                            "neighbouring channels picks up a movement (x 0.35, 1, 0.5)"),
+    "crosstalk": Spread("uniform", (0.0, 0.12), size=(8, 4), reason="volume conduction: every "
+                        "channel sees a little of every movement"),
+    "posture_channels": Spread("choice", (8, False), size=3, reason="channels over the muscles "
+                               "that hold the forearm horizontal"),
+    "posture_load": Spread("uniform", (0.08, 0.16), size=3, reason="extra rest activity of "
+                           "those channels at gamma = pi/2 (what the compensation removes); "
+                           "checked against paper 004's Table II (see the module notes)"),
+    "coactivation": Spread("uniform", (0.15, 0.3), reason="antagonist activation per unit of "
+                           "intensity above the knee"),
+    "coactivation_knee": Spread("uniform", (0.5, 0.65), reason="intensity from which the "
+                                "antagonist joins in"),
+    "rest_level": Spread("uniform", (0.02, 0.05), size=8, reason="rest activity per channel "
+                         "at gamma = 0 (fraction of full activation)"),
+    "gain": Spread("uniform", (70.0, 100.0), reason="EMG amplitude at full activation, Myo "
+                   "int8 units"),
+    "reaction_time_s": Spread("uniform", (0.2, 0.35), reason="reaction to a target's onset"),
+    "visual_gain": Spread("uniform", (1.0, 1.6), reason="correction of the intent per unit of "
+                          "cursor error (1/s)"),
+    "motor_noise": Spread("uniform", (0.03, 0.08), reason="relative SD of each movement's "
+                          "drive (signal-dependent)"),
+    "max_effort": Spread("uniform", (0.95, 1.0), reason="most intensity the subject produces"),
+    "fatigue_per_h": Spread("uniform", (0.03, 0.1), reason="EMG amplitude increase per hour"),
+})
+_SYNERGY_AMPLITUDES = ((-1, 0.35), (0, 1.0), (1, 0.5))   # (channel offset, share of the centre)
+
+
 def armband_cohort(subjects: list[str], seed: int) -> list[ArmbandProfile]:
-    """One profile per subject; person ``i`` depends only on ``seed`` and ``i``."""
+    """One profile per subject, drawn from :data:`COHORT_SPREADS`; person ``i`` depends only
+    on ``seed`` and ``i``."""
+    S = COHORT_SPREADS
     out = []
     for i, sid in enumerate(subjects):
         r = np.random.default_rng([seed, 4049, i])
         w = np.zeros((8, 4))
         for m in range(4):  # each movement loads two or three neighbouring channels
-            centre = (2 * m + int(r.integers(0, 2))) % 8
-            for off, amp in ((-1, 0.35), (0, 1.0), (1, 0.5)):
-                w[(centre + off) % 8, m] += amp * r.uniform(0.7, 1.0)
-        w += r.uniform(0.0, 0.12, size=(8, 4))       # crosstalk
+            centre = (2 * m + S["synergy_shift"].draw(r)) % 8
+            for off, amp in _SYNERGY_AMPLITUDES:
+                w[(centre + off) % 8, m] += amp * S["synergy_scale"].draw(r)
+        w += S["crosstalk"].draw(r)
         load = np.zeros(8)
-        loaded = r.choice(8, size=3, replace=False)   # channels over the loaded muscles
-        load[loaded] = r.uniform(0.08, 0.16, size=3)
+        loaded = S["posture_channels"].draw(r)
+        load[loaded] = S["posture_load"].draw(r)
         out.append(ArmbandProfile(
             subject=sid,
             synergies=tuple(tuple(float(v) for v in row) for row in w),
-            coactivation=float(r.uniform(0.15, 0.3)),
-            coactivation_knee=float(r.uniform(0.5, 0.65)),
-            rest_level=tuple(float(v) for v in r.uniform(0.02, 0.05, size=8)),
+            coactivation=S["coactivation"].draw(r),
+            coactivation_knee=S["coactivation_knee"].draw(r),
+            rest_level=tuple(float(v) for v in S["rest_level"].draw(r)),
             posture_load=tuple(float(v) for v in load),
-            gain=float(r.uniform(70.0, 100.0)),
-            reaction_time_s=float(r.uniform(0.2, 0.35)),
-            visual_gain=float(r.uniform(1.0, 1.6)),
-            motor_noise=float(r.uniform(0.03, 0.08)),
-            max_effort=float(r.uniform(0.95, 1.0)),
-            fatigue_per_h=float(r.uniform(0.03, 0.1)),
+            gain=S["gain"].draw(r),
+            reaction_time_s=S["reaction_time_s"].draw(r),
+            visual_gain=S["visual_gain"].draw(r),
+            motor_noise=S["motor_noise"].draw(r),
+            max_effort=S["max_effort"].draw(r),
+            fatigue_per_h=S["fatigue_per_h"].draw(r),
         ))
     return out
 

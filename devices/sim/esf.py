@@ -45,6 +45,24 @@ The subject
     worse throughout ("skin stimulation may work better than vibration feelings", section
     4.4).
 
+    Calibration (paper 001, section 4.2, Fig. 9: with feedback the healthy subject was more
+    successful in power grasp, hook and pinch; ESF worked better in hook and pinch, "because
+    skin is more sensitive to stimulation", vibration better in power grasp, "because higher
+    vibration frequency is easier to distinguish"). The healthy vibration accuracies were
+    (0.55, 0.6, 0.7, 0.85, 0.95, 0.97) per grade, so grades 3 and 4 — the targets of the small
+    cylinder, the small bottle and the complex shape, power grasps — were felt worse by
+    vibration than by ESF, and a population of 12 was less successful with vibration than with
+    ESF in power grasp (-5.5 points) and no more successful in pinch than without feedback
+    (-1.7 points). Grades 3-5 are now felt by vibration with 0.93, 0.95, 0.96 (grades 3-6 at
+    least as well as by ESF, 0.9-0.95); grade 2 (the pen, the coin) stays at 0.6, felt worse
+    than ESF (raising it to 0.75 changed neither the pinch nor the hook). With it, 12 users
+    succeeded in power grasp in 94.5 % with vibration against 95.7 % with ESF (was 90.2 %):
+    both near the ceiling, so vibration cannot come out ahead there by much; in the hook
+    vibration now matches ESF (90.0 against 89.6 %: the steel stick is a hook with a grade-5
+    target, and perception here is per grade, not per grasp type); the pinch stays at
+    79.2 % with vibration, no better than without feedback (``handlab power
+    sessions/examples/esf-grasp-dry-run.toml --population 12``).
+
 Every random draw of a grasp is made when the world is built, so a grasp depends only on the
 subject's profile and the world's seed.
 """
@@ -59,10 +77,11 @@ import numpy as np
 from handlab.models.esf import GRADES, GRASP_SPLITS, StimulationGrade
 
 from ..errors import DeviceValueError
+from .spreads import Spread, spread_table
 
-__all__ = ["EsfObject", "EsfProfile", "EsfWorld", "esf_cohort", "holds", "normal_force",
-           "holding_closure", "band_centres", "grade_of_frequency", "CONTACTS", "G_M_S2",
-           "AMPUTEE_PREFIX"]
+__all__ = ["EsfObject", "EsfProfile", "EsfWorld", "COHORT_SPREADS", "esf_cohort", "holds",
+           "normal_force", "holding_closure", "band_centres", "grade_of_frequency", "CONTACTS",
+           "G_M_S2", "AMPUTEE_PREFIX"]
 
 G_M_S2 = 9.81
 #: Fingers driven by each motor (thumb, index, the other three).
@@ -152,32 +171,71 @@ class EsfProfile:
         return asdict(self)
 
 
-_VIB_HEALTHY = (0.55, 0.6, 0.7, 0.85, 0.95, 0.97)
+#: P(grade g felt as g) by vibration, g = 1..6, for a healthy subject (before ``vib_offset``).
+_VIB_HEALTHY = (0.55, 0.6, 0.93, 0.95, 0.96, 0.97)
+
+
+def _u(low: float, high: float, reason: str, size: int | None = None) -> Spread:
+    return Spread("uniform", (low, high), size=size, reason=reason)
+
+
+#: Between-subject spreads of the ESF grasp study (paper 001, sections 4.2 and 4.4), in draw
+#: order: the group's (``healthy``, ``amputee``) perception and reaction spreads, and those
+#: every subject draws alike (``all``). The vibration accuracy per grade is
+#: :data:`_VIB_HEALTHY` plus ``vib_offset`` (minus ``vib_loss`` for the amputee, at least
+#: ``vib_floor``), at most 0.99.
+COHORT_SPREADS = spread_table({
+    "healthy": {
+        "esf_correct": _u(0.9, 0.95, "P(grade g felt as g), electrotactile, g = 1..6", size=6),
+        "reaction_time_s": _u(0.25, 0.33, "reaction to a felt grade"),
+    },
+    "amputee": {
+        "esf_correct": _u(0.86, 0.9, "ESF felt almost as well as by healthy subjects: 'skin "
+                          "stimulation may work better than vibration feelings' (4.4)", size=6),
+        "reaction_time_s": _u(0.3, 0.4, "a longer reaction time"),
+        "vib_loss": Spread("fixed", (0.3,), reason="vibration felt much worse: nerve damage "
+                           "and suture (section 4.4)"),
+        "vib_floor": Spread("fixed", (0.3,), reason="at least chance-like recognition"),
+    },
+    "all": {
+        "vib_offset": _u(-0.03, 0.02, "per-grade spread around the healthy vibration "
+                         "accuracies (high frequencies felt best)", size=6),
+        "effort": _u(0.5, 0.8, "flexor activation while closing (0..1)"),
+        "emg_gain_v": _u(2.0, 3.0, "envelope at full activation (V)"),
+        "emg_rest_v": _u(0.05, 0.1, "envelope at rest (V)"),
+        "emg_noise_v": _u(0.02, 0.04, "envelope noise (V)"),
+        "visual_sd": _u(0.35, 0.45, "log SD of the closing force anticipated by eye"),
+        "visual_bias": _u(-0.12, -0.02, "log bias of that anticipation (a little short)"),
+        "give_up_s": _u(4.0, 5.0, "stops contracting after this long"),
+    },
+})
 
 
 def esf_cohort(subjects: list[str], seed: int) -> list[EsfProfile]:
-    """One profile per subject; person ``i`` depends only on ``seed`` and ``i``.
+    """One profile per subject, drawn from :data:`COHORT_SPREADS`; person ``i`` depends only
+    on ``seed`` and ``i``.
 
     Ids starting with ``amp`` (e.g. ``amp-01``) get the amputee profile: a longer reaction
     time, ESF felt almost as well as by healthy subjects, vibration felt much worse.
     """
     out = []
+    a = COHORT_SPREADS["all"]
     for i, sid in enumerate(subjects):
         r = np.random.default_rng([seed, 1001, i])
         amp = sid.lower().startswith(AMPUTEE_PREFIX)
-        esf_p = r.uniform(0.86, 0.9, size=6) if amp else r.uniform(0.9, 0.95, size=6)
-        vib_p = np.asarray(_VIB_HEALTHY) + r.uniform(-0.03, 0.02, size=6)
+        g = COHORT_SPREADS["amputee" if amp else "healthy"]
+        esf_p = g["esf_correct"].draw(r)
+        vib_p = np.asarray(_VIB_HEALTHY) + a["vib_offset"].draw(r)
         if amp:
-            vib_p = np.maximum(0.3, vib_p - 0.3)
+            vib_p = np.maximum(g["vib_floor"].draw(r), vib_p - g["vib_loss"].draw(r))
         out.append(EsfProfile(
-            subject=sid, amputee=amp,
-            reaction_time_s=float(r.uniform(0.3, 0.4) if amp else r.uniform(0.25, 0.33)),
-            effort=float(r.uniform(0.5, 0.8)), emg_gain_v=float(r.uniform(2.0, 3.0)),
-            emg_rest_v=float(r.uniform(0.05, 0.1)), emg_noise_v=float(r.uniform(0.02, 0.04)),
-            visual_sd=float(r.uniform(0.35, 0.45)), visual_bias=float(r.uniform(-0.12, -0.02)),
+            subject=sid, amputee=amp, reaction_time_s=g["reaction_time_s"].draw(r),
+            effort=a["effort"].draw(r), emg_gain_v=a["emg_gain_v"].draw(r),
+            emg_rest_v=a["emg_rest_v"].draw(r), emg_noise_v=a["emg_noise_v"].draw(r),
+            visual_sd=a["visual_sd"].draw(r), visual_bias=a["visual_bias"].draw(r),
             esf_correct=tuple(float(v) for v in esf_p),
             vib_correct=tuple(float(min(v, 0.99)) for v in vib_p),
-            give_up_s=float(r.uniform(4.0, 5.0))))
+            give_up_s=a["give_up_s"].draw(r)))
     return out
 
 

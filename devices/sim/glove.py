@@ -18,8 +18,9 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from .myo_emg import MyoEmgStream
+from .spreads import Spread, spread_table
 
-__all__ = ["GloveProfile", "glove_cohort", "GloveWorld", "contact_quality"]
+__all__ = ["GloveProfile", "COHORT_SPREADS", "glove_cohort", "GloveWorld", "contact_quality"]
 
 SHARE = (0.5, 0.25, 0.25)            # how a palmar grip spreads over thumb, index, middle
 
@@ -42,20 +43,43 @@ class GloveProfile:
         return asdict(self)
 
 
+#: Between-subject spreads of the glove users of paper 000 (which gives none: one healthy
+#: subject), in draw order.
+COHORT_SPREADS = spread_table({
+    "emg_weights": Spread("uniform", (0.3, 1.0), size=8, reason="gain of each armband channel "
+                          "per unit of grip activation"),
+    "strongest_channel": Spread("integers", (0, 8), reason="the channel over the finger "
+                                "flexors, whose weight is set to 1"),
+    "max_force_n": Spread("uniform", (25.0, 35.0), reason="strongest three-finger grip (N); "
+                          "the reference holds of 10.6-14.18 N (paper 000) are about 40 % of it"),
+    "rest_level": Spread("uniform", (0.02, 0.05), size=8, reason="rest activity per channel"),
+    "gain": Spread("uniform", (70.0, 100.0), reason="EMG amplitude, Myo int8 units"),
+    "exponent": Spread("uniform", (0.8, 1.0), reason="activation = (F / F_max) ** exponent: "
+                       "EMG grows a little faster than linearly at low force"),
+    "hold_force_n": Spread("uniform", (10.0, 14.0), reason="comfortable holding force (N), "
+                           "around the paper's reference forces 10.6 and 14.18 N"),
+    "fatigue_per_h": Spread("uniform", (0.6, 1.0), reason="loss of strength per hour of "
+                            "grasping (fraction): the AAN trials' weak grasps"),
+    "tremor_n": Spread("uniform", (0.3, 0.6), reason="force fluctuation (N RMS)"),
+})
+
+
 def glove_cohort(subjects: list[str], seed: int) -> list[GloveProfile]:
-    """One profile per subject; person ``i`` depends only on ``seed`` and ``i``."""
+    """One profile per subject, drawn from :data:`COHORT_SPREADS`; person ``i`` depends only
+    on ``seed`` and ``i``."""
+    S = COHORT_SPREADS
     out = []
     for i, sid in enumerate(subjects):
         r = np.random.default_rng([seed, 2718, i])
-        w = r.uniform(0.3, 1.0, size=8)
-        w[r.integers(0, 8)] = 1.0
+        w = S["emg_weights"].draw(r)
+        w[S["strongest_channel"].draw(r)] = 1.0
         out.append(GloveProfile(
-            subject=sid, max_force_n=float(r.uniform(25, 35)),
+            subject=sid, max_force_n=S["max_force_n"].draw(r),
             emg_weights=tuple(float(v) for v in w),
-            rest_level=tuple(float(v) for v in r.uniform(0.02, 0.05, size=8)),
-            gain=float(r.uniform(70, 100)), exponent=float(r.uniform(0.8, 1.0)),
-            hold_force_n=float(r.uniform(10, 14)), fatigue_per_h=float(r.uniform(0.6, 1.0)),
-            tremor_n=float(r.uniform(0.3, 0.6))))
+            rest_level=tuple(float(v) for v in S["rest_level"].draw(r)),
+            gain=S["gain"].draw(r), exponent=S["exponent"].draw(r),
+            hold_force_n=S["hold_force_n"].draw(r), fatigue_per_h=S["fatigue_per_h"].draw(r),
+            tremor_n=S["tremor_n"].draw(r)))
     return out
 
 

@@ -40,8 +40,10 @@ import numpy as np
 from scipy import signal
 
 from ..errors import DeviceValueError
+from .spreads import Spread, spread_table
 
-__all__ = ["MUSCLES", "PatternProfile", "pattern_cohort", "PatternWorld", "muscle_activation"]
+__all__ = ["MUSCLES", "PatternProfile", "COHORT_SPREADS", "pattern_cohort", "PatternWorld",
+           "muscle_activation"]
 
 #: Muscle groups under the six electrodes, in channel order (paper Table 2).
 MUSCLES: tuple[str, ...] = ("thumb_extensor", "thumb_flexor", "index_extensor", "index_flexor",
@@ -97,21 +99,88 @@ class PatternProfile:
         return 1.0 - (1.0 - self.skill0) * math.exp(-k / self.learning_sessions)
 
 
-def _mixing(r: np.random.Generator, crosstalk: tuple[float, float]) -> np.ndarray:
-    m = np.eye(6) * r.uniform(0.9, 1.0, size=6)
+def _u(low: float, high: float, reason: str, size: int | None = None) -> Spread:
+    return Spread("uniform", (low, high), size=size, reason=reason)
+
+
+def _fixed(value: float, reason: str) -> Spread:
+    return Spread("fixed", (value,), reason=reason)
+
+
+_SHARED = ("the paper's testees, healthy or amputee, are not described beyond their group; "
+           "the spread is what the simulation needs")
+#: Between-subject spreads of the motion-pattern study (paper 001, section 4), per group, in
+#: draw order: first the group's crosstalk and learning traits, then the traits every group
+#: draws alike (``all``). ``mixing_diagonal`` and ``crosstalk`` build the (6, 6) mixing matrix
+#: (neighbouring electrodes at the full crosstalk draw, others at 0.4 of it).
+COHORT_SPREADS = spread_table({
+    "amputee": {
+        "crosstalk": _u(0.12, 0.28, "incomplete forearm musculature, electrode "
+                        "positions affected; signals 'crossing and uncertain' (section 4.4)"),
+        "thumb_index_share": _u(0.45, 0.47, "thumb bending and index extension share much "
+                                "information, so patterns 2 and 10 mix up (section 4.4)"),
+        "skill0": _fixed(0.9, "a long-time Otto Bock Sensor Hand user, trained (section 4.4)"),
+        "learning_sessions": _fixed(2.0, "slow further learning"),
+        "spill": _fixed(0.25, "co-activation of relaxed muscles at skill 0"),
+        "effort_sd": _fixed(0.10, "effort varies more between recordings"),
+        "noise": _fixed(0.08, "noisier residual-limb signals"),
+    },
+    "trained": {
+        "crosstalk": _u(0.04, 0.12, "healthy forearm, electrodes over distinct muscles"),
+        "skill0": _fixed(0.95, "testee M: over a year of muscular training (section 4.1)"),
+        "learning_sessions": _fixed(1.0, "little left to learn"),
+        "spill": _fixed(0.3, "co-activation of relaxed muscles at skill 0"),
+        "effort_sd": _fixed(0.06, "steady effort"),
+        "noise": _fixed(0.05, "within-recording amplitude noise"),
+    },
+    "untrained": {
+        "crosstalk": _u(0.05, 0.14, "healthy forearm, electrodes over distinct muscles"),
+        "skill0": _fixed(0.15, "testee F: no experience; her ratios reach M's in sessions "
+                         "4-5 (section 4.1)"),
+        "learning_sessions": _fixed(1.4, "learning time constant (sessions)"),
+        "spill": _fixed(0.45, "more co-activation of the muscles that should stay relaxed"),
+        "effort_sd": _fixed(0.07, "effort varies between recordings"),
+        "noise": _fixed(0.06, "within-recording amplitude noise"),
+    },
+    "all": {
+        "mixing_diagonal": _u(0.9, 1.0, "each electrode's gain for the muscle under it",
+                              size=6),
+        "placement_seed": Spread("integers", (0, 2**31 - 1), reason="seeds the per-session "
+                                 "electrode placement draws, the same in every attempt"),
+        "gain_v": _u(2.6, 3.6, "13E200 envelope at full activation (V, range 0-5 V)", size=6),
+        "rest_v": _u(0.05, 0.12, "envelope of a relaxed muscle (V), below the paper's 0.5 V "
+                     "activity threshold", size=6),
+        "effort": _u(0.65, 0.8, "mean contraction level (fraction of maximum); " + _SHARED),
+        "noise_floor_v": _fixed(0.015, "electrode noise floor (V)"),
+        "reaction_time_s": _u(0.35, 0.55, "reaction to the go cue; " + _SHARED),
+        "reaction_sd_s": _fixed(0.12, "its variation between recordings"),
+        "rise_s": _u(0.3, 0.45, "relax -> contract"),
+        "hold_s": _u(2.8, 3.1, "hold at least half of the 5-s recording (section 4.1)"),
+        "fall_s": _u(0.25, 0.4, "hold -> relax"),
+        "fatigue_per_contraction": _u(0.002, 0.004, "relative amplitude increase per "
+                                      "contraction"),
+        "placement_sd": _fixed(0.04, "relative SD of a channel's gain between sessions (the "
+                               "electrodes are put on again)"),
+    },
+})
+
+
+def _mixing(r: np.random.Generator, crosstalk: Spread) -> np.ndarray:
+    m = np.eye(6) * COHORT_SPREADS["all"]["mixing_diagonal"].draw(r)
     for c in range(6):
         for k in range(6):
             if c != k:   # neighbouring electrodes pick up more
                 near = 1.0 if abs(c - k) == 1 or {c, k} in ({0, 2}, {1, 3}, {2, 4}, {3, 5}) \
                     else 0.4
-                m[c, k] = near * r.uniform(*crosstalk)
+                m[c, k] = near * crosstalk.draw(r)
     return m
 
 
 def pattern_cohort(subjects: list[str], seed: int) -> list[PatternProfile]:
-    """One profile per subject: person ``i``'s draws depend only on ``seed`` and ``i``; the
-    group on whether the id starts with ``amp`` and, for a healthy subject, on how many healthy
-    subjects come before it (even: trained, odd: untrained; see the module notes)."""
+    """One profile per subject, drawn from :data:`COHORT_SPREADS`: person ``i``'s draws depend
+    only on ``seed`` and ``i``; the group on whether the id starts with ``amp`` and, for a
+    healthy subject, on how many healthy subjects come before it (even: trained, odd:
+    untrained; see the module notes)."""
     out = []
     healthy = 0
     for i, sid in enumerate(subjects):
@@ -122,31 +191,29 @@ def pattern_cohort(subjects: list[str], seed: int) -> list[PatternProfile]:
         else:
             group = "trained" if healthy % 2 == 0 else "untrained"
             healthy += 1
+        g, a = COHORT_SPREADS[group], COHORT_SPREADS["all"]
+        m = _mixing(r, g["crosstalk"])
         if group == "amputee":
-            m = _mixing(r, (0.12, 0.28))
             # thumb bending and index extension: much shared information (section 4.4)
-            share = r.uniform(0.45, 0.47)
-            a, b = m[:, 1].copy(), m[:, 2].copy()
-            m[:, 1] = (1 - share) * a + share * b
-            m[:, 2] = share * a + (1 - share) * b
-            skill0, tau, spill, eff_sd, noise = 0.9, 2.0, 0.25, 0.10, 0.08
-        elif group == "trained":
-            m = _mixing(r, (0.04, 0.12))
-            skill0, tau, spill, eff_sd, noise = 0.95, 1.0, 0.3, 0.06, 0.05
-        else:
-            m = _mixing(r, (0.05, 0.14))
-            skill0, tau, spill, eff_sd, noise = 0.15, 1.4, 0.45, 0.07, 0.06
+            share = g["thumb_index_share"].draw(r)
+            b1, b2 = m[:, 1].copy(), m[:, 2].copy()
+            m[:, 1] = (1 - share) * b1 + share * b2
+            m[:, 2] = share * b1 + (1 - share) * b2
         out.append(PatternProfile(
-            subject=sid, group=group, seed=int(r.integers(0, 2**31 - 1)),
+            subject=sid, group=group, seed=a["placement_seed"].draw(r),
             mixing=tuple(tuple(float(v) for v in row) for row in m),
-            gain_v=tuple(float(v) for v in r.uniform(2.6, 3.6, size=6)),
-            rest_v=tuple(float(v) for v in r.uniform(0.05, 0.12, size=6)),
-            effort=float(r.uniform(0.65, 0.8)), effort_sd=eff_sd, noise=noise,
-            noise_floor_v=0.015, spill=spill, skill0=skill0, learning_sessions=tau,
-            reaction_time_s=float(r.uniform(0.35, 0.55)), reaction_sd_s=0.12,
-            rise_s=float(r.uniform(0.3, 0.45)), hold_s=float(r.uniform(2.8, 3.1)),
-            fall_s=float(r.uniform(0.25, 0.4)),
-            fatigue_per_contraction=float(r.uniform(0.002, 0.004)), placement_sd=0.04))
+            gain_v=tuple(float(v) for v in a["gain_v"].draw(r)),
+            rest_v=tuple(float(v) for v in a["rest_v"].draw(r)),
+            effort=a["effort"].draw(r), effort_sd=g["effort_sd"].draw(r),
+            noise=g["noise"].draw(r), noise_floor_v=a["noise_floor_v"].draw(r),
+            spill=g["spill"].draw(r), skill0=g["skill0"].draw(r),
+            learning_sessions=g["learning_sessions"].draw(r),
+            reaction_time_s=a["reaction_time_s"].draw(r),
+            reaction_sd_s=a["reaction_sd_s"].draw(r),
+            rise_s=a["rise_s"].draw(r), hold_s=a["hold_s"].draw(r),
+            fall_s=a["fall_s"].draw(r),
+            fatigue_per_contraction=a["fatigue_per_contraction"].draw(r),
+            placement_sd=a["placement_sd"].draw(r)))
     return out
 
 

@@ -13,8 +13,23 @@ The user
       others a slight bend") and an SD; every relaxed hold, in the training recording and in
       the trials alike, draws its curl from that same distribution (the simulated user does
       not know whether a hold is recorded for training or classified). Mean curls range from
-      0.05 to 0.40 and SDs from 0.14 to 0.22 across users; the upper tail of a user's relaxed
-      curls reaches the flexion of the same user's loose fists and of the pinching finger.
+      0.05 to 0.40 and SDs from 0.26 to 0.36 across users (:data:`COHORT_SPREADS`); the upper
+      tail of a user's relaxed curls reaches the flexion of the same user's loose fists and
+      of the pinching finger.
+
+      Calibration (paper 003, Table I: relaxed 52.62-72.92 %, fist 91.33-100 %, pinch 100 %).
+      With hold-to-hold SDs of 0.14-0.22 a population of 12 recognised 92.5 % of relaxed hands
+      (fist 98.3 %, pinch 98.2 %): relaxed was the hardest gesture by a small margin only. The
+      paper puts the errors down to the strip readings of a relaxed hand varying ("minimal to
+      no movement"; straight for some, slightly bent for others), so the SDs were widened to
+      0.26-0.36: relaxed 81.2 %, fist 97.8 %, pinch 97.0 % (12 users, ``handlab power
+      sessions/examples/gesture-elm-dry-run.toml --population 12``). They were not widened
+      further: at 0.36-0.48 relaxed fell to 78 % but fist and pinch to 92 % and 95 % (the
+      wider relaxed holds the model is trained on take in fists and pinches), and raising the
+      mean curls (0.15-0.50) did the same. The paper's own remedy, "train the model with more
+      data from different users", points to a model that had not seen the user's own relaxed
+      hand; the protocol trains one ELM per user on that user's holds, so the rest of the gap
+      lies in the training design, not in the simulated user.
       The fist and the pinch end at a physical stop (full flexion; the thumb's contact) and
       vary far less, so a model trained on a few holds per gesture covers them well but meets
       relaxed hands in the trials that lie outside the few relaxed holds it saw: over a
@@ -54,9 +69,10 @@ import numpy as np
 from ..base import GripperOutput, SampleBlock, SmartGloveSource
 from ..safety import GripperLimits
 from ..smart_glove import FLEX_RANGE, FSR_RANGE, SampleAssembler, format_line
+from .spreads import Spread, spread_table
 
-__all__ = ["GESTURES", "SmartGloveProfile", "smart_glove_cohort", "SmartGloveWorld",
-           "SimSmartGlove", "SimGripper"]
+__all__ = ["GESTURES", "SmartGloveProfile", "COHORT_SPREADS", "smart_glove_cohort",
+           "SmartGloveWorld", "SimSmartGlove", "SimGripper"]
 
 #: Gesture names by label (paper 003, Fig. 6).
 GESTURES = ("relaxed", "fist", "pinch")
@@ -93,31 +109,56 @@ class SmartGloveProfile:
         return asdict(self)
 
 
+def _u(low: float, high: float, reason: str) -> Spread:
+    return Spread("uniform", (low, high), reason=reason)
+
+
+#: Between-subject spreads of the glove users (paper 003 describes three users only by their
+#: relaxed hands), in draw order; a pair (index, middle) draws both from the same spread, and
+#: each ``finger_gain`` is ``hand_length`` times its ``finger_gain_*`` draw.
+COHORT_SPREADS = spread_table({
+    "hand_length": _u(0.85, 1.15, "hand size relative to the glove"),
+    "pinch_fingers_p": Spread("dirichlet", (2.0, 1.0, 3.0), reason="habit of pinching with "
+                              "the index only, the middle only or both (paper: 'index and/or "
+                              "middle')"),
+    "finger_gain_index": _u(0.9, 1.05, "strip bend per unit index flexion, x hand_length"),
+    "finger_gain_middle": _u(0.95, 1.1, "strip bend per unit middle flexion, x hand_length"),
+    "prebend": _u(0.0, 0.08, "how the glove sits: strip bend at straight fingers"),
+    "flat_ohm": _u(21e3, 29e3, "flat resistance of a flex strip (ohm), +-15 % tolerance"),
+    "bend_k": _u(2.5, 3.5, "R = R_flat (1 + k bend)"),
+    "thumb_contact": _u(0.75, 1.2, "share of the pinch force the thumb FSR sees"),
+    "relaxed_curl": _u(0.05, 0.40, "mean curl of the relaxed hand: 'for some this meant nearly "
+                       "straight fingers and for others a slight bend' (paper IV-B)"),
+    "relaxed_sd": _u(0.26, 0.36, "hold-to-hold SD of the relaxed curl: 'relax your hand, "
+                     "minimal to no movement' holds the hand at no target (paper IV-B)"),
+    "fist_bend": _u(0.80, 0.92, "a fist ends at full flexion"),
+    "fist_sd": _u(0.03, 0.07, "a fist varies little (a physical stop)"),
+    "loose_fist_p": _u(0.0, 0.12, "chance of a loose fist, 0.2-0.3 less flexed"),
+    "pinch_bend": _u(0.40, 0.60, "flexion of the pinching finger"),
+    "pinch_force_n": _u(2.5, 6.0, "pinch force (N)"),
+    "reaction_s": _u(0.25, 0.5, "reaction to the cue"),
+    "move_tau_s": _u(0.08, 0.15, "time constant of forming the posture"),
+    "tremor": _u(0.005, 0.015, "posture tremor (bend units, SD)"),
+})
+
+
 def smart_glove_cohort(subjects: list[str], seed: int) -> list[SmartGloveProfile]:
-    """One profile per subject; user ``i`` depends only on ``seed`` and ``i``."""
+    """One profile per subject, drawn from :data:`COHORT_SPREADS`; user ``i`` depends only on
+    ``seed`` and ``i``."""
+    S = COHORT_SPREADS
+    pairs = ("prebend", "flat_ohm", "bend_k")
     out = []
     for i, sid in enumerate(subjects):
         r = np.random.default_rng([seed, 3003, i])
-        length = r.uniform(0.85, 1.15)          # hand size relative to the glove
-        p = r.dirichlet([2.0, 1.0, 3.0])
-        out.append(SmartGloveProfile(
-            subject=sid,
-            finger_gain=(float(length * r.uniform(0.9, 1.05)), float(length * r.uniform(0.95, 1.1))),
-            prebend=(float(r.uniform(0.0, 0.08)), float(r.uniform(0.0, 0.08))),
-            flat_ohm=(float(r.uniform(21e3, 29e3)), float(r.uniform(21e3, 29e3))),
-            bend_k=(float(r.uniform(2.5, 3.5)), float(r.uniform(2.5, 3.5))),
-            thumb_contact=float(r.uniform(0.75, 1.2)),
-            relaxed_curl=float(r.uniform(0.05, 0.40)),
-            relaxed_sd=float(r.uniform(0.14, 0.22)),
-            fist_bend=float(r.uniform(0.80, 0.92)),
-            fist_sd=float(r.uniform(0.03, 0.07)),
-            loose_fist_p=float(r.uniform(0.0, 0.12)),
-            pinch_bend=float(r.uniform(0.40, 0.60)),
-            pinch_force_n=float(r.uniform(2.5, 6.0)),
-            pinch_fingers_p=(float(p[0]), float(p[1]), float(p[2])),
-            reaction_s=float(r.uniform(0.25, 0.5)),
-            move_tau_s=float(r.uniform(0.08, 0.15)),
-            tremor=float(r.uniform(0.005, 0.015))))
+        length = S["hand_length"].draw(r)
+        p = S["pinch_fingers_p"].draw(r)
+        gain = (length * S["finger_gain_index"].draw(r), length * S["finger_gain_middle"].draw(r))
+        traits = {name: ((s.draw(r), s.draw(r)) if name in pairs else s.draw(r))
+                  for name, s in S.items() if name not in
+                  ("hand_length", "pinch_fingers_p", "finger_gain_index", "finger_gain_middle")}
+        out.append(SmartGloveProfile(subject=sid, finger_gain=gain,
+                                     pinch_fingers_p=(float(p[0]), float(p[1]), float(p[2])),
+                                     **traits))
     return out
 
 

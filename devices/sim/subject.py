@@ -21,7 +21,9 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-__all__ = ["SubjectProfile", "default_cohort", "SimSubject"]
+from .spreads import Spread, spread_table
+
+__all__ = ["SubjectProfile", "COHORT_SPREADS", "default_cohort", "SimSubject"]
 
 
 @dataclass(frozen=True)
@@ -53,34 +55,48 @@ class SubjectProfile:
         return asdict(self)
 
 
+def _u(low: float, high: float, reason: str) -> Spread:
+    return Spread("uniform", (low, high), reason=reason)
+
+
+#: Between-subject spreads of the force-tracking subjects (paper 002 gives none: 4 naive
+#: subjects), in draw order; a pair (flexor, extensor) draws both from the same spread.
+COHORT_SPREADS = spread_table({
+    "reaction_time_s": _u(0.25, 0.5, "simple reaction time to a cue on a screen or a buzz"),
+    "visual_delay_s": _u(0.2, 0.3, "time to read the screen's sign of the force error"),
+    "rest_activation": _u(0.02, 0.05, "resting activation of a relaxed forearm muscle (fraction "
+                          "of maximum), flexor then extensor"),
+    "emg_gain_v": _u(2e-4, 5e-4, "sEMG RMS at full activation (V), flexor then extensor: "
+                     "0.2-0.5 mV, typical of forearm surface EMG"),
+    "crosstalk": _u(0.1, 0.3, "share of each muscle seen by the other electrode (FDS and EDC "
+                    "lie close together)"),
+    "coactivation": _u(0.05, 0.2, "antagonist activation per unit of effort"),
+    "motor_noise_cv": _u(0.08, 0.2, "signal-dependent noise of a contraction (SD / mean)"),
+    "push_effort": _u(0.45, 0.65, "effort of a fine correction of the grasp force"),
+    "push_gain_s": _u(1.0, 2.5, "correction time per second of perceived buzz"),
+    "push_min_s": _u(0.15, 0.3, "shortest correction"),
+    "push_max_s": _u(0.8, 1.4, "longest correction"),
+    "centering": _u(0.3, 0.7, "chance per quiet period of nudging towards the target"),
+    "buzz_threshold_s": _u(0.04, 0.1, "shortest vibration noticed on the wrist"),
+    "weber_fraction": _u(0.15, 0.3, "Weber fraction of perceived vibration duration"),
+    "calibration_effort": _u(0.85, 1.0, "effort of 'open/close the hand fully' in calibration"),
+    "grasp_effort": _u(0.6, 0.8, "effort of closing to the tripod grasp"),
+    "grasp_firm_n": _u(0.05, 0.065, "weakest finger force at which the grasp looks firm (N)"),
+    "fatigue_per_h": _u(0.05, 0.15, "EMG amplitude increase per hour of session"),
+    "mains_v": _u(1e-5, 6e-5, "50 Hz mains pick-up (V), flexor then extensor channel"),
+})
+
+
 def default_cohort(subjects: list[str], seed: int) -> list[SubjectProfile]:
-    """Draw one profile per subject id; person ``i`` depends only on ``seed`` and ``i``."""
+    """Draw one profile per subject from :data:`COHORT_SPREADS`; person ``i`` depends only on
+    ``seed`` and ``i``."""
     out = []
+    pairs = ("rest_activation", "emg_gain_v", "mains_v")
     for i, sid in enumerate(subjects):
         r = np.random.default_rng([seed, 7919, i])
-        u = lambda lo, hi: float(r.uniform(lo, hi))  # noqa: E731
-        out.append(SubjectProfile(
-            subject=sid,
-            reaction_time_s=u(0.25, 0.5),
-            visual_delay_s=u(0.2, 0.3),
-            rest_activation=(u(0.02, 0.05), u(0.02, 0.05)),
-            emg_gain_v=(u(2e-4, 5e-4), u(2e-4, 5e-4)),
-            crosstalk=u(0.1, 0.3),
-            coactivation=u(0.05, 0.2),
-            motor_noise_cv=u(0.08, 0.2),
-            push_effort=u(0.45, 0.65),
-            push_gain_s=u(1.0, 2.5),
-            push_min_s=u(0.15, 0.3),
-            push_max_s=u(0.8, 1.4),
-            centering=u(0.3, 0.7),
-            buzz_threshold_s=u(0.04, 0.1),
-            weber_fraction=u(0.15, 0.3),
-            calibration_effort=u(0.85, 1.0),
-            grasp_effort=u(0.6, 0.8),
-            grasp_firm_n=u(0.05, 0.065),
-            fatigue_per_h=u(0.05, 0.15),
-            mains_v=(u(1e-5, 6e-5), u(1e-5, 6e-5)),
-        ))
+        traits = {name: ((s.draw(r), s.draw(r)) if name in pairs else s.draw(r))
+                  for name, s in COHORT_SPREADS.items()}
+        out.append(SubjectProfile(subject=sid, **traits))
     return out
 
 

@@ -581,6 +581,8 @@ def _cmd_power(args: argparse.Namespace) -> int:
     table, records = _power_pilot(args) if args.pilot else _power_simulated(args)
     if args.json:
         print(json.dumps(records, indent=1))
+    elif table is None:
+        print(f"power: {args.out / 'power.html'} (calibration only: no test across subjects)")
     else:
         print(f"power: {args.out / 'power.html'} ({len(records)} rows)")
     return 0
@@ -589,6 +591,7 @@ def _cmd_power(args: argparse.Namespace) -> int:
 def _power_simulated(args: argparse.Namespace) -> tuple[object, list[dict]]:
     import time
 
+    from handlab.analysis.errors import AnalysisError
     from handlab.analysis.power import population_trials, simulated_power, write_subject_rows
     from handlab.analysis.power_report import write_power_report
     from handlab.analysis.power_tests import subject_tests
@@ -608,17 +611,27 @@ def _power_simulated(args: argparse.Namespace) -> tuple[object, list[dict]]:
     say(f"population {pop_dir}: {len(pop.simulated)} subjects simulated, {len(pop.reused)} "
         f"reused, {len(pop.lost)} lost and re-run, on {pop.engine}, in {wall_s:.1f} s")
     trials, subjects, protocol = population_trials(pop_dir, args.population)
-    tests, without = subject_tests(protocol, trials, subjects)
+    calibration = _calibration(protocol, trials)
     seed = pop.identity["seed"]
-    table = simulated_power(tests, args.n, args.draws, seed)
     notes = [f"Population: {args.population} subjects, seed {seed}, protocol "
-             f"{pop.identity['protocol_id']}.", *[
-                 f"Report section {s!r} decides nothing across subjects: no power for it."
-                 for s in without]]
+             f"{pop.identity['protocol_id']}."]
+    try:
+        tests, without = subject_tests(protocol, trials, subjects)
+    except AnalysisError as exc:
+        if calibration is None:
+            raise
+        # no section decides anything across subjects: the report is the calibration
+        write_power_report(args.out, title=f"handlab power: {pop.identity['protocol_id']}",
+                           notes=[*notes, f"No power: {exc}"], overwrite=True,
+                           calibration=calibration)
+        return None, []
+    table = simulated_power(tests, args.n, args.draws, seed)
+    notes += [f"Report section {s!r} decides nothing across subjects: no power for it."
+              for s in without]
     write_power_report(args.out, title=f"handlab power: {pop.identity['protocol_id']}",
                        simulated=table, facts={"draws": args.draws, "population":
                                                args.population, "alpha": tests[0].alpha},
-                       notes=notes, overwrite=True)
+                       notes=notes, overwrite=True, calibration=calibration)
     records = [{"analysis": r.analysis, "effect": r.effect, "n": int(r.n),
                 "power": float(r.power), "ci_low": float(r.ci_low),
                 "ci_high": float(r.ci_high), "draws": int(r.draws)}
@@ -627,17 +640,32 @@ def _power_simulated(args: argparse.Namespace) -> tuple[object, list[dict]]:
 
 
 def _power_pilot(args: argparse.Namespace) -> tuple[object, list[dict]]:
+    from handlab.analysis.errors import AnalysisError
     from handlab.analysis.power import pilot_power, store_tests
     from handlab.analysis.power_report import write_power_report
 
-    tests, without, protocol = store_tests(args.source)
-    table = pilot_power(tests, args.n)
+    try:
+        tests, without, protocol = store_tests(args.source)
+        table = pilot_power(tests, args.n)
+    except AnalysisError as exc:
+        if not args.source.is_file():
+            raise
+        protocol, trials = _store_study(args.source)
+        calibration = _calibration(protocol, trials)
+        if calibration is None:
+            raise
+        # no section decides anything across subjects: the report is the calibration
+        pid = protocol.get("protocol", {}).get("id", "study")
+        write_power_report(args.out, title=f"handlab power (pilot): {pid}", overwrite=True,
+                           notes=[f"No power: {exc}"], calibration=calibration)
+        return None, []
     notes = [f"Report section {s!r} decides nothing across subjects: no power for it."
              for s in without] + [f"Left out: {s}." for s in table.attrs.get("skipped", [])]
     pid = protocol.get("protocol", {}).get("id", "study")
     write_power_report(args.out, title=f"handlab power (pilot): {pid}", pilot=table,
                        facts={"pilot_n": int(table["pilot_n"].max())}, notes=notes,
-                       overwrite=True)
+                       overwrite=True,
+                       calibration=_calibration(protocol, _store_study(args.source)[1]))
 
     def num(x: float) -> float | None:
         return float(x) if math.isfinite(float(x)) else None
@@ -647,6 +675,29 @@ def _power_pilot(args: argparse.Namespace) -> tuple[object, list[dict]]:
                 "ci_low": None, "ci_high": None, "draws": None}
                for r in table.itertuples(index=False)]
     return table, records
+
+
+def _store_study(path: Path) -> tuple[dict, object]:
+    """The protocol (of the first session) and the trials table (with its ``kind`` column) of
+    a store; with more than one session a subject is ``session/subject``."""
+    from handlab.analysis.store_io import session_protocol, trials_table
+    from handlab.sessions.store import StoreReader
+
+    with StoreReader(path) as reader:
+        trials = trials_table(reader, with_kind=True)
+        sessions = reader.sessions()
+        protocol = session_protocol(reader, sessions[0]["name"]) if sessions else {}
+    if len(sessions) > 1:
+        trials = trials.assign(subject=trials["session"] + "/" + trials["subject"])
+    return protocol, trials
+
+
+def _calibration(protocol: dict, trials: object) -> object:
+    """The calibration table of a study whose report sections have published figures (None
+    for one without)."""
+    from handlab.analysis.calibration import calibration_table, known_study
+
+    return calibration_table(protocol, trials) if known_study(protocol) else None
 
 
 _COMMANDS["power"] = _cmd_power
