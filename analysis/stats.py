@@ -368,7 +368,43 @@ def paired_tests(x: Sequence[float] | np.ndarray, y: Sequence[float] | np.ndarra
     if len(x) < 2:
         raise StatsError(f"need at least 2 pairs, got {len(x)}")
     t = stats.ttest_rel(x, y)
-    w = stats.wilcoxon(x, y)
+    w_stat, p_w = _wilcoxon(x, y)
     return dict(n=len(x), mean_x=float(x.mean()), sd_x=float(x.std(ddof=1)), mean_y=float(y.mean()),
                 sd_y=float(y.std(ddof=1)), t=float(t.statistic), df=len(x) - 1, p_t=float(t.pvalue),
-                w_stat=float(w.statistic), p_wilcoxon=float(w.pvalue))
+                w_stat=w_stat, p_wilcoxon=p_w)
+
+
+#: Sign patterns of m differences (2**m x m, 1 = positive), by m: the exact null of the
+#: signed-rank statistic with ties or zeros.
+_SIGN_FLIPS: dict[int, np.ndarray] = {}
+
+
+def _wilcoxon(x: np.ndarray, y: np.ndarray) -> tuple[float, float]:
+    """``scipy.stats.wilcoxon(x, y)`` (two-sided, its default method): statistic and p.
+
+    With ties or zero differences and at most 13 pairs, SciPy's default is the exact
+    permutation test over every sign pattern of the differences (``PermutationMethod``),
+    which it computes in about a second per call; a power sweep runs it thousands of times.
+    Here that case enumerates the 2**m sign patterns of the m non-zero differences at once
+    (zeros dropped, average ranks, SciPy's comparison tolerance of 100 eps): the same p,
+    checked against SciPy in tests/analysis/test_stats_wilcoxon.py. Every other case is
+    SciPy's own computation.
+    """
+    d = x - y
+    nz = d[d != 0]
+    m = len(nz)
+    a = np.abs(nz)
+    if len(d) > 13 or m == 0 or (m == len(d) and len(np.unique(a)) == m):
+        w = stats.wilcoxon(x, y)
+        return float(w.statistic), float(w.pvalue)
+    r = stats.rankdata(a)
+    r_plus, r_minus = float(r[nz > 0].sum()), float(r[nz < 0].sum())
+    flips = _SIGN_FLIPS.get(m)
+    if flips is None:
+        flips = ((np.arange(2 ** m)[:, None] >> np.arange(m)) & 1).astype(float)
+        _SIGN_FLIPS[m] = flips
+    null = flips @ r
+    gamma = abs(np.finfo(float).eps * 100 * r_plus)
+    less = float(np.mean(null <= r_plus + gamma))
+    greater = float(np.mean(null >= r_plus - gamma))
+    return min(r_plus, r_minus), min(1.0, 2.0 * min(less, greater))
