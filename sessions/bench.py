@@ -135,15 +135,15 @@ def _profiled(session_path: str | Path, loaded: Any, top: int) -> list[dict[str,
 def _short(file: str) -> str:
     """A source path from the package or library root (``handlab/...``, ``numpy/...``)."""
     parts = Path(file).parts
-    for marker in ("site-packages", "handlab"):
-        if marker in parts:
-            i = len(parts) - 1 - parts[::-1].index(marker)
-            return "/".join(parts[i + 1:] if marker == "site-packages" else parts[i:])
-    root = Path(__file__).resolve().parents[1]
-    try:
-        return "handlab/" + str(Path(file).resolve().relative_to(root))
+    if "site-packages" in parts:           # an installed package, handlab's wheel included
+        return "/".join(parts[len(parts) - parts[::-1].index("site-packages"):])
+    try:                                   # handlab's own source (an editable install)
+        return "handlab/" + Path(file).resolve().relative_to(_ROOT).as_posix()
     except ValueError:
         return file
+
+
+_ROOT = Path(__file__).resolve().parents[1]
 
 
 def _timed_run(session_path: str | Path, loaded: Any,
