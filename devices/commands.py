@@ -117,5 +117,10 @@ def command_vector(values: object, n: int) -> list[float]:
         raise Uninterpretable(f"a {type(values).__name__} is not a sequence of {n} numbers")
     if len(values) != n:
         raise WrongCount(len(values))
+    if _ALL_FLOAT >= set(map(type, values)):   # the per-tick case: every entry a float
+        return list(values)
     return [x if type(x) is float else command_number(x, f"entry {i}")
             for i, x in enumerate(values)]
+
+
+_ALL_FLOAT = frozenset((float,))

@@ -118,6 +118,18 @@ class SimHandModel:
         j = self.p.joints_per_finger
         v = qdot_joint_rad_s
         out = []
+        if j == 3 and len(v) == 3 * len(FINGERS):
+            # the same values as the general loop below, with comparisons instead of calls
+            it = iter(v)
+            for a, b, c in zip(it, it, it):
+                m = (a + b + c) / 3.0
+                if m < a and m < b and m < c:
+                    m = min(a, b, c)
+                elif m > a and m > b and m > c:
+                    m = max(a, b, c)
+                out.append(m)
+            self.qdot_ref = out
+            return
         for i in range(0, len(FINGERS) * j, j):
             joints = v[i:i + j]
             lo, hi = min(joints), max(joints)

@@ -187,6 +187,53 @@ def test_emg_has_mains_interference_and_crosstalk() -> None:
     assert freqs[np.argmax(spec)] == pytest.approx(50.0, abs=0.2)   # rest: mains dominates
 
 
+def _finger_means_by_definition(v: list[float], j: int) -> list[float]:
+    """Each finger's mean joint reference, kept between its smallest and largest."""
+    out = []
+    for i in range(0, 5 * j, j):
+        joints = v[i:i + j]
+        m = sum(joints) / j if j != 3 else (joints[0] + joints[1] + joints[2]) / 3.0
+        out.append(min(max(m, min(joints)), max(joints)))
+    return out
+
+
+@settings(max_examples=400, deadline=None)
+@given(st.lists(st.one_of(st.floats(-3.0, 3.0, width=64),
+                          st.sampled_from([0.1, -0.1, 0.0, -0.0, 3.0, -3.0, 1e-300])),
+                min_size=15, max_size=15))
+def test_hand_follows_each_fingers_mean_within_its_joints(command: list[float]) -> None:
+    hand = SimHandModel(HandParams(), 0.01)
+    hand.command(command)
+    want = _finger_means_by_definition(command, 3)
+    assert hand.qdot_ref == want
+    for got, i in zip(hand.qdot_ref, range(0, 15, 3)):
+        assert min(command[i:i + 3]) <= got <= max(command[i:i + 3])
+
+
+def test_hand_mean_of_three_equal_references_stays_at_the_cap() -> None:
+    hand = SimHandModel(HandParams(), 0.01)
+    hand.command([0.1] * 15)                    # (0.1 + 0.1 + 0.1) / 3 > 0.1 in floats
+    assert hand.qdot_ref == [0.1] * 5
+    hand.command([-0.1] * 15)
+    assert hand.qdot_ref == [-0.1] * 5
+
+
+def test_command_vector_keeps_floats_and_converts_other_numbers() -> None:
+    from fractions import Fraction
+
+    from handlab.devices.commands import Uninterpretable, command_vector
+
+    floats_in = [0.5, -1.25, 0.0]
+    got = command_vector(floats_in, 3)
+    assert got == floats_in and got is not floats_in            # a new list, same values
+    assert command_vector((1, np.float64(2.5), Fraction(1, 4)), 3) == [1.0, 2.5, 0.25]
+    assert all(type(x) is float for x in command_vector([1, 2.0, np.int64(3)], 3))
+    with pytest.raises(Uninterpretable, match="entry 1"):
+        command_vector([0.5, True, 0.0], 3)
+    with pytest.raises(Uninterpretable, match="entry 2"):
+        command_vector([0.5, 1.0, "1"], 3)
+
+
 def test_tripod_grasp_balances_thumb_against_fingers() -> None:
     hand = SimHandModel(HandParams(), 0.01)
     hand.set_object(GraspObject.from_shape("box", "box", 54.0))
