@@ -282,10 +282,14 @@ def _spread(idx: np.ndarray, k: int) -> np.ndarray:
 
 def _subsample(y: np.ndarray, groups: np.ndarray, max_samples: int) -> np.ndarray:
     """Indices of an even subsample with about the same count per (class, group) cell."""
-    cells = sorted({(a, b) for a, b in zip(y.tolist(), groups.tolist())})
-    per = max(1, max_samples // max(1, len(cells)))
-    out = [_spread(np.flatnonzero((y == c) & (groups == g)), per) for c, g in cells]
-    return np.sort(np.concatenate(out))
+    _, yi = np.unique(y, return_inverse=True)
+    g_values, gi = np.unique(groups, return_inverse=True)
+    cell = yi.ravel() * len(g_values) + gi.ravel()      # cells in (class, group) order
+    order = np.argsort(cell, kind="stable")             # each cell's indices, increasing
+    bounds = np.flatnonzero(np.diff(cell[order])) + 1
+    members = np.split(order, bounds) if len(order) else []
+    per = max(1, max_samples // max(1, len(members)))
+    return np.sort(np.concatenate([_spread(idx, per) for idx in members]))
 
 
 def _cv_scores(X: np.ndarray, y: np.ndarray, groups: np.ndarray, cs: Sequence[float],
@@ -293,22 +297,24 @@ def _cv_scores(X: np.ndarray, y: np.ndarray, groups: np.ndarray, cs: Sequence[fl
     """Leave-one-group-out accuracy (mean over folds) of every (C, gamma) pair.
 
     The same numbers as ``GridSearchCV(make_svm(), {"C": cs, "gamma": gammas},
-    cv=LeaveOneGroupOut())``'s ``mean_test_score``, without its per-fit scoring overhead.
+    cv=LeaveOneGroupOut())``'s ``mean_test_score``, without its per-fit scoring and input
+    validation: each fold's samples are cut and converted once
+    (:class:`~handlab.models.svm.FoldFits`) and fitted for every pair.
     """
-    import sklearn
+    from .svm import FoldFits
 
-    folds = [(groups != g, groups == g) for g in np.unique(groups)]
     out = np.zeros((len(cs), len(gammas)))
-    with sklearn.config_context(assume_finite=True, skip_parameter_validation=True):
-        for train, test in folds:
-            if len(np.unique(y[train])) < 2:
-                raise PatternError(f"a cross-validation fold trains on one pattern only "
-                                   f"({np.unique(y[train]).tolist()}); give every group data "
-                                   "of at least two patterns")
-            for i, c in enumerate(cs):
-                for j, g in enumerate(gammas):
-                    pred = make_svm(c, g).fit(X[train], y[train]).predict(X[test])
-                    out[i, j] += float(np.mean(pred == y[test]))
+    folds = np.unique(groups)
+    for g in folds:
+        train, test = groups != g, groups == g
+        if len(np.unique(y[train])) < 2:
+            raise PatternError(f"a cross-validation fold trains on one pattern only "
+                               f"({np.unique(y[train]).tolist()}); give every group data "
+                               "of at least two patterns")
+        fold, y_test = FoldFits(X[train], y[train], X[test]), y[test]
+        for i, c in enumerate(cs):
+            for j, gamma in enumerate(gammas):
+                out[i, j] += float(np.mean(fold.predict(c, gamma) == y_test))
     return out / len(folds)
 
 
@@ -331,7 +337,7 @@ def fit_pattern_svm(X: Any, y: Any, groups: Any, *,
     Parameters
     ----------
     X : array (n_samples, n_channels)
-        Electrode amplitudes (V).
+        Electrode amplitudes (V), finite.
     y : array (n_samples,)
         Pattern numbers.
     groups : array (n_samples,)
@@ -369,6 +375,11 @@ def fit_pattern_svm(X: Any, y: Any, groups: Any, *,
                            f"patterns, but got {np.unique(y).tolist()} instead.")
     if not c_exponents or not gamma_exponents:
         raise PatternError("the C and gamma grids must not be empty")
+    if not np.isfinite(X).all():
+        bad = np.argwhere(~np.isfinite(X))[0]
+        raise PatternError(f"Invalid value for the 'X' parameter: expected finite amplitudes, "
+                           f"but got {float(X[tuple(bad)])!r} at sample {bad[0]}, channel {bad[1]} "
+                           "instead.")
     sub = _subsample(y, groups, search_max_samples)
     cs = [2.0**e for e in sorted(set(c_exponents))]
     gammas = [2.0**e for e in sorted(set(gamma_exponents))]

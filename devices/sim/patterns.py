@@ -50,6 +50,7 @@ MUSCLES: tuple[str, ...] = ("thumb_extensor", "thumb_flexor", "index_extensor", 
                             "others_extensor", "others_flexor")
 _MAX_V = 5.0
 _CHUNK = 64
+_MERGE = 64
 
 
 def muscle_activation(state: tuple[int, int, int]) -> np.ndarray:
@@ -271,11 +272,13 @@ class PatternWorld:
         self._noise = np.empty((0, 12))
         self._nbase = 1                       # absolute number of the noise buffer's first row
         self._cache = np.empty((0, 6))        # samples computed ahead under the current plan
+        self._cache_t = np.empty(0)           # and their times
         self._cache_k0: int | None = None
         self._plan: tuple | None = None       # (go_s, on, rise, hold, fall, level (6,))
-        self._out = np.empty((256, 6))
-        self._out_t = np.empty(256)
-        self._n_out = 0
+        # emitted and not yet drained, in order: (data, t_s) of each emit since the last drain
+        # (fewer than _MERGE), after blocks of _MERGE emits each merged into one (_merged)
+        self._ready: list[tuple[np.ndarray, np.ndarray]] = []
+        self._merged: list[tuple[np.ndarray, np.ndarray]] = []
 
     # -- what the display and the experimenter do ----------------------------------------------
 
@@ -344,8 +347,9 @@ class PatternWorld:
         i = k0 - self._nbase
         return self._noise[i:i + n]
 
-    def _compute(self, k0: int, n: int) -> np.ndarray:
-        """Electrode samples ``k0 .. k0 + n - 1`` under the current plan, (n, 6) V."""
+    def _compute(self, k0: int, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """Electrode samples ``k0 .. k0 + n - 1`` under the current plan, (n, 6) V, and their
+        session times (n,) s."""
         p = self.profile
         t = self.origin_s + (k0 + np.arange(n)) / self.emg_rate_hz
         noise = self._noise_rows(k0, n)
@@ -357,33 +361,34 @@ class PatternWorld:
             amp = self._rest + np.outer(env, self._mix @ level) * self._gain
         fat = 1.0 + 2.0 * p.fatigue_per_contraction * ((self.group - 1) * 10 + self._contractions)
         v = amp * (1.0 + p.noise * fat * noise[:, :6]) + p.noise_floor_v * noise[:, 6:]
-        return np.clip(v, 0.0, _MAX_V)
+        return np.clip(v, 0.0, _MAX_V), t
 
     def _emit(self, n: int) -> None:
         k0 = self._n_emitted + 1
-        if self._cache_k0 is None or not (self._cache_k0 <= k0
-                                          and k0 + n <= self._cache_k0 + len(self._cache)):
-            self._cache = self._compute(k0, max(n, _CHUNK))     # look ahead under this plan
-            self._cache_k0 = k0
-        i = k0 - self._cache_k0
-        v = self._cache[i:i + n]
-        t = self.origin_s + (k0 + np.arange(n)) / self.emg_rate_hz
-        if self._n_out + n > len(self._out):
-            cap = max(2 * len(self._out), self._n_out + n)
-            out, out_t = np.empty((cap, 6)), np.empty(cap)
-            out[:self._n_out], out_t[:self._n_out] = self._out[:self._n_out], \
-                self._out_t[:self._n_out]
-            self._out, self._out_t = out, out_t
-        self._out[self._n_out:self._n_out + n] = v
-        self._out_t[self._n_out:self._n_out + n] = t
-        self._n_out += n
+        c0 = self._cache_k0
+        if c0 is None or not (c0 <= k0 and k0 + n <= c0 + len(self._cache)):
+            self._cache, self._cache_t = self._compute(k0, max(n, _CHUNK))  # look ahead
+            c0 = self._cache_k0 = k0
+        i = k0 - c0
+        # the drain's block is cut here, with the samples (the drain only hands it out)
+        ready = self._ready
+        ready.append((self._cache[i:i + n].copy(), self._cache_t[i:i + n].copy()))
+        if len(ready) >= _MERGE:              # stepped long without a drain: keep it compact
+            self._merged.append((np.concatenate([v for v, _ in ready]),
+                                 np.concatenate([t for _, t in ready])))
+            ready.clear()
         self._n_emitted += n
 
     # -- sensors -------------------------------------------------------------------------------
 
     def drain_emg(self) -> tuple[np.ndarray, np.ndarray]:
         """Every electrode sample since the last drain: ``(data (n, 6) V, t_s (n,))``."""
-        n = self._n_out
-        data, t = self._out[:n].copy(), self._out_t[:n].copy()
-        self._n_out = 0
-        return data, t
+        ready = self._ready
+        if len(ready) == 1 and not self._merged:
+            return ready.pop()
+        blocks = self._merged + ready
+        self._merged, self._ready = [], []
+        if not blocks:
+            return np.empty((0, 6)), np.empty(0)
+        return (np.concatenate([v for v, _ in blocks]),
+                np.concatenate([t for _, t in blocks]))

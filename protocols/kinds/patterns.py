@@ -233,12 +233,14 @@ class MotionPatternCalibrationKind(TrialKind):
             screen.show(cue="go", pattern=pat, pattern_state=list(state))
             blocks: list[np.ndarray] = []
 
-            def on_tick(t: float, pat: int = pat, blocks: list = blocks) -> bool:
-                blk = emg.read()
+            def on_tick(t: float, row: tuple = (pat,), keep=blocks.append, read=emg.read,
+                        append_block=r_emg.append_block,
+                        append_row=r_prompt.append_row) -> bool:
+                blk = read()
                 if len(blk.t_s):
-                    r_emg.append_block(blk.t_s, blk.data)
-                    blocks.append(blk.data)
-                r_prompt.append_row(t, (pat,))
+                    append_block(blk.t_s, blk.data)
+                    keep(blk.data)
+                append_row(t, row)
                 return False
 
             tick_loop(ctx, on_tick, max_duration_s=s.record_s)

@@ -8,9 +8,11 @@ import pytest
 from pydantic import ValidationError
 from sklearn.model_selection import GridSearchCV, LeaveOneGroupOut
 
+from handlab.models.errors import ModelError
 from handlab.models.patterns import (FIT_MAX_SAMPLES, SEARCH_MAX_SAMPLES, SVM_C_EXPONENTS,
                              SVM_GAMMA_EXPONENTS, PatternError, _cv_scores, _subsample,
                              fit_pattern_svm, make_svm, success_ratios)
+from handlab.models.svm import FoldFits
 from handlab.protocols.kinds.patterns import MotionPatternCalibrationTrial, MotionPatternSvmTrial
 
 
@@ -83,19 +85,21 @@ def test_cv_scores_equal_grid_search_cv_leave_one_group_out(blobs):
 def test_no_group_is_on_both_sides_of_a_fold(blobs, monkeypatch):
     X, y, g = blobs
     seen = []
-    real_fit = type(make_svm()).fit
+    real_init = FoldFits.__init__
 
-    def spy(self, Xf, yf, *a, **k):
-        seen.append({tuple(r) for r in np.round(Xf, 12)})
-        return real_fit(self, Xf, yf, *a, **k)
+    def spy(self, X_train, y_train, X_test):
+        seen.append(({tuple(r) for r in np.round(X_train, 12)},
+                     {tuple(r) for r in np.round(X_test, 12)}))
+        real_init(self, X_train, y_train, X_test)
 
-    monkeypatch.setattr(type(make_svm()), "fit", spy)
+    monkeypatch.setattr(FoldFits, "__init__", spy)
     sub = _subsample(y, g, 80)
     _cv_scores(X[sub], y[sub], g[sub], [4.0], [1.0])
-    assert len(seen) == 4                       # one fit per left-out group
+    assert len(seen) == 4                       # one split per left-out group
     for k, grp in enumerate(np.unique(g[sub])):
         held = {tuple(r) for r in np.round(X[sub][g[sub] == grp], 12)}
-        assert not (held & seen[k])
+        train, test = seen[k]
+        assert test == held and not (held & train)
 
 
 def test_subsample_spreads_over_pattern_and_group_cells(blobs):
@@ -130,7 +134,7 @@ def test_the_fit_returns_the_indices_it_was_fitted_on(blobs, monkeypatch):
     monkeypatch.setattr(type(make_svm()), "fit", spy)
     svm, info, fitted = fit_pattern_svm(X, y, g, c_exponents=[4], gamma_exponents=[0],
                                         search_max_samples=80, fit_max_samples=400)
-    assert len(seen) == 4 + 1                   # four folds, then the chosen pair
+    assert len(seen) == 1                       # the chosen pair (the folds fit in FoldFits)
     np.testing.assert_array_equal(seen[-1][0], X[fitted])
     np.testing.assert_array_equal(seen[-1][1], y[fitted])
     assert info["n_fit"] == len(fitted) == 400 and np.all(np.diff(fitted) > 0)
@@ -234,3 +238,151 @@ def test_protocol_needs_a_display(tmp_path, library_dir):
     with pytest.raises(ProtocolError, match=r"trials\[0\]: a motion-pattern-calibration trial "
                                             r"needs a 'display' role under \[roles\]"):
         load_protocol(path)
+
+
+def _overlapping(seed, n_classes, n_per=25, labels=None):
+    """Classes whose clouds overlap, so that C and gamma change the machine and the errors."""
+    rng = np.random.default_rng(seed)
+    labels = labels if labels is not None else rng.choice(40, n_classes, replace=False) - 10
+    centres = rng.uniform(0.0, 2.0, size=(n_classes, 6))
+    X = np.concatenate([c + 0.6 * rng.standard_normal((n_per, 6)) for c in centres])
+    y = np.repeat(labels, n_per)
+    order = rng.permutation(len(y))                 # classes interleaved, not sorted
+    return X[order], y[order]
+
+
+@pytest.mark.parametrize("n_classes", [2, 3, 9])
+@pytest.mark.parametrize("seed", [0, 1])
+def test_fold_fits_predict_bit_for_bit_as_the_pattern_svc(n_classes, seed):
+    X, y = _overlapping(seed, n_classes)
+    X_test, y_test = _overlapping(seed + 100, n_classes, n_per=8,
+                                  labels=np.unique(y)[::-1])       # other samples, same labels
+    X_test = np.concatenate([X_test, X[:5], X[:1] + 1e-12])        # and training samples
+    fold = FoldFits(X, y, X_test)
+    assert fold._direct, ("this scikit-learn's libsvm wrapper is not called directly "
+                          "(handlab.models.svm): the grid searches are slower")
+    for C in (4.0, 256.0):
+        for gamma in (2.0**-4, 1.0, 4.0):
+            ref = make_svm(C, gamma).fit(X, y)
+            np.testing.assert_array_equal(fold.predict(C, gamma), ref.predict(X_test))
+            model = fold._fit(ref)
+            np.testing.assert_array_equal(model[0], ref.support_)
+            np.testing.assert_array_equal(model[1], ref.support_vectors_)
+            np.testing.assert_array_equal(model[2], ref.n_support_)
+            np.testing.assert_array_equal(model[3], ref._dual_coef_)       # as libsvm gave it
+            np.testing.assert_array_equal(model[4], ref._intercept_)
+
+
+def test_fold_fits_labels_absent_from_training_and_one_test_sample():
+    X, y = _overlapping(4, 3, labels=np.array([27, 2, 9]))
+    fold = FoldFits(X[y != 9], y[y != 9], X[y == 9][:1])
+    got = fold.predict(16.0, 0.5)
+    assert got.shape == (1,) and got.dtype == y.dtype and got[0] in (2, 27)
+    np.testing.assert_array_equal(got, make_svm(16.0, 0.5).fit(X[y != 9], y[y != 9])
+                                  .predict(X[y == 9][:1]))
+
+
+def test_fold_fits_bad_input():
+    X, y = _overlapping(0, 3)
+    with pytest.raises(ModelError, match=r"expected X_train \(n, k\), y_train \(n,\) and X_test "
+                                         r"\(m, k\), but got shapes \(75, 6\), \(74,\) and "
+                                         r"\(3, 6\)"):
+        FoldFits(X, y[1:], X[:3])
+    with pytest.raises(ModelError, match=r"shapes \(75, 6\), \(75,\) and \(3, 5\)"):
+        FoldFits(X, y, X[:3, :5])
+    with pytest.raises(ModelError, match=r"at least two classes, but got \[4\]"):
+        FoldFits(X, np.full(len(y), 4), X[:3])
+
+
+def test_fold_fits_through_the_svc_when_the_direct_call_disagrees(monkeypatch, caplog):
+    import handlab.models.svm as svm_mod
+
+    X, y = _overlapping(2, 4)
+    want = make_svm(8.0, 0.25).fit(X[:60], y[:60]).predict(X[60:])
+    monkeypatch.setattr(svm_mod, "_DIRECT_OK", None)
+    monkeypatch.setattr(svm_mod, "_direct_predict", lambda svc, model, Xt: np.zeros(len(Xt)))
+    with caplog.at_level("WARNING", logger="handlab.models.svm"):
+        fold = FoldFits(X[:60], y[:60], X[60:])
+    assert not fold._direct and svm_mod._DIRECT_OK is False
+    assert "grid searches fit through SVC instead" in caplog.text
+    np.testing.assert_array_equal(fold.predict(8.0, 0.25), want)
+
+
+def test_fold_fits_through_the_svc_when_libsvm_takes_other_arguments(monkeypatch, caplog):
+    import sklearn.svm._libsvm as libsvm
+
+    import handlab.models.svm as svm_mod
+
+    def other_fit(*a, **k):
+        raise TypeError("fit() got an unexpected keyword argument 'random_seed'")
+
+    monkeypatch.setattr(svm_mod, "_DIRECT_OK", None)
+    monkeypatch.setattr(libsvm, "fit", other_fit)
+    with caplog.at_level("WARNING", logger="handlab.models.svm"):
+        assert svm_mod._direct_libsvm_agrees() is False
+    assert "cannot be called as SVC calls it (TypeError: fit() got an unexpected" in caplog.text
+    assert "grid searches fit through SVC instead" in caplog.text
+
+
+def _cv_scores_reference(X, y, groups, cs, gammas):
+    """The grid search as one SVC fit and prediction per (fold, C, gamma)."""
+    out = np.zeros((len(cs), len(gammas)))
+    folds = [(groups != g, groups == g) for g in np.unique(groups)]
+    for train, test in folds:
+        for i, c in enumerate(cs):
+            for j, g in enumerate(gammas):
+                pred = make_svm(c, g).fit(X[train], y[train]).predict(X[test])
+                out[i, j] += float(np.mean(pred == y[test]))
+    return out / len(folds)
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_cv_scores_bit_for_bit_as_one_svc_per_fold_and_pair(seed):
+    X, y = _overlapping(seed, 5, n_per=40)
+    groups = np.random.default_rng(seed).integers(1, 5, size=len(y))
+    cs = [2.0**e for e in SVM_C_EXPONENTS]
+    gammas = [2.0**e for e in SVM_GAMMA_EXPONENTS]
+    ours = _cv_scores(X, y, groups, cs, gammas)
+    ref = _cv_scores_reference(X, y, groups, cs, gammas)
+    np.testing.assert_array_equal(ours, ref)
+    assert len(np.unique(ours)) > 5                 # the grid changes the accuracy
+
+
+def test_fit_refuses_non_finite_amplitudes(blobs):
+    X, y, g = blobs
+    X = X.copy()
+    X[17, 4] = np.nan
+    with pytest.raises(PatternError, match=r"Invalid value for the 'X' parameter: expected finite "
+                                           r"amplitudes, but got nan at sample 17, channel 4 "
+                                           r"instead\."):
+        fit_pattern_svm(X, y, g, search_max_samples=80)
+
+
+def _subsample_reference(y, groups, max_samples):
+    """The even subsample cell by cell: every (class, group) pair in sorted order, its indices
+    found by comparison."""
+    cells = sorted({(a, b) for a, b in zip(y.tolist(), groups.tolist())})
+    per = max(1, max_samples // max(1, len(cells)))
+    out = []
+    for c, g in cells:
+        idx = np.flatnonzero((y == c) & (groups == g))
+        out.append(idx if per >= len(idx)
+                   else idx[np.linspace(0, len(idx) - 1, per).round().astype(int)])
+    return np.sort(np.concatenate(out))
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_subsample_is_the_cell_by_cell_reference(seed):
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(1, 3000))
+    labels = np.array([1, 2, 7, 9, 10, 15, 19, 24, 26, 27])[:int(rng.integers(1, 11))]
+    y = rng.choice(labels, n)
+    groups = rng.choice(np.array([5, 1, 3, 2])[:int(rng.integers(1, 5))], n)
+    if seed % 2:
+        order = np.argsort(groups, kind="stable")   # recordings stacked group by group
+        y, groups = y[order], groups[order]
+    for max_samples in (1, 7, 36, 600, 4000, 10**6):
+        got = _subsample(y, groups, max_samples)
+        want = _subsample_reference(y, groups, max_samples)
+        np.testing.assert_array_equal(got, want)
+        assert got.dtype == want.dtype

@@ -11,6 +11,7 @@ import pytest
 import handlab.models.patterns as mp
 import handlab.protocols.kinds.patterns as kp
 from handlab.analysis.store_io import trials_table
+from handlab.models.svm import FoldFits
 from handlab.sessions.runner import run_session
 from handlab.sessions.store import Store, StoreReader
 
@@ -41,15 +42,16 @@ def _rows(a: np.ndarray) -> set[bytes]:
 
 @pytest.fixture(scope="module")
 def step(tmp_path_factory, library_dir):
-    """One session of one subject, with spies on the fit function, the grid search and every
-    SVC fit."""
+    """One session of one subject, with spies on the fit function, the grid search, every
+    cross-validation split (:class:`FoldFits`, fitted there for each pair) and every SVC fit."""
     folder = tmp_path_factory.mktemp("fit-step")
     text = (library_dir / "motion-patterns-svm.toml").read_text()
     cut = text.index("[[blocks]]                     # with the half hour")
     (folder / "protocol.toml").write_text(text[:cut])
     script = folder / "session.toml"
     script.write_text(SESSION.format(protocol=folder / "protocol.toml"))
-    calls: dict[str, list] = {"fit_pattern_svm": [], "cv": [], "svc_fit": []}
+    calls: dict[str, list] = {"fit_pattern_svm": [], "cv": [], "svc_fit": [], "fold": [],
+                              "fold_fits": []}
     real_fit_pattern_svm, real_cv = mp.fit_pattern_svm, mp._cv_scores
     svc = type(mp.make_svm())
     real_svc_fit = svc.fit
@@ -69,11 +71,23 @@ def step(tmp_path_factory, library_dir):
         calls["svc_fit"].append(np.array(X))
         return real_svc_fit(self, X, y, *a, **k)
 
+    real_fold_init, real_fold_predict = FoldFits.__init__, FoldFits.predict
+
+    def spy_fold_init(self, X_train, y_train, X_test):
+        calls["fold"].append((np.array(X_train), np.array(X_test)))
+        real_fold_init(self, X_train, y_train, X_test)
+
+    def spy_fold_predict(self, C, gamma):
+        calls["fold_fits"].append((len(calls["fold"]) - 1, C, gamma))
+        return real_fold_predict(self, C, gamma)
+
     mp_ = pytest.MonkeyPatch()
     # the trial kind imports it from handlab.models.patterns when the trial runs
     mp_.setattr(mp, "fit_pattern_svm", spy_fit_pattern_svm)
     mp_.setattr(mp, "_cv_scores", spy_cv)
     mp_.setattr(svc, "fit", spy_svc_fit)
+    mp_.setattr(FoldFits, "__init__", spy_fold_init)
+    mp_.setattr(FoldFits, "predict", spy_fold_predict)
     store = folder / "store.sqlite"
     try:
         summary = run_session(script, store_path=store)
@@ -111,14 +125,19 @@ def test_the_proof_group_never_reaches_the_search_or_the_fit(step, k, clustering
     proof_rows = _rows(np.concatenate([x for x in sets.groups[PROOF]["recordings"].values()]))
     proof_only = proof_rows - train_rows
     assert len(proof_only) > 4000                 # nearly every proof sample is distinct
-    n_fits = len(mp.SVM_C_EXPONENTS) * len(mp.SVM_GAMMA_EXPONENTS) * len(TRAIN) + 1
-    fits = calls["svc_fit"][k * n_fits:(k + 1) * n_fits]
-    assert len(fits) == n_fits
-    for Xf in fits:
-        rows = _rows(Xf)
-        assert rows <= train_rows
-        assert not rows & proof_only
-    assert len(calls["svc_fit"]) == 2 * n_fits
+    n_pairs = len(mp.SVM_C_EXPONENTS) * len(mp.SVM_GAMMA_EXPONENTS)
+    folds = calls["fold"][k * len(TRAIN):(k + 1) * len(TRAIN)]
+    assert len(folds) == len(TRAIN) and len(calls["fold"]) == 2 * len(TRAIN)
+    for X_fold, X_held in folds:                  # both sides of a split are training samples
+        assert _rows(X_fold) <= train_rows and not _rows(X_fold) & _rows(X_held)
+        assert _rows(X_held) <= train_rows
+    # every pair is fitted on each split of this clustering, nothing else
+    fold_fits = [f for f in calls["fold_fits"] if k * len(TRAIN) <= f[0] < (k + 1) * len(TRAIN)]
+    assert len(fold_fits) == n_pairs * len(TRAIN) == len(set(fold_fits))
+    assert len(calls["fold_fits"]) == 2 * n_pairs * len(TRAIN)
+    Xf = calls["svc_fit"][k]                      # the final fit
+    assert _rows(Xf) <= train_rows and not _rows(Xf) & proof_only
+    assert len(calls["svc_fit"]) == 2
 
 
 @pytest.mark.parametrize("k, row", [(0, "(I)"), (1, "(II)")])
