@@ -244,6 +244,9 @@ class _ActivationDecoder(RegressorMixin, BaseEstimator):
         self.control_weights_ = control
         self.activation_rmse_ = activation_rmse
         self._control_columns = [tuple(col) for col in control.T.tolist()]
+        # the Myo case (8 channels, 2 DoF) of predict_one, written out
+        self._control_rows_8x2 = (tuple(tuple(row) for row in control.tolist())
+                                  if control.shape == (2, 8) else None)
         self._weights = weights
 
     # ----------------------------------------------------------------------- stored form
@@ -330,19 +333,33 @@ class _ActivationDecoder(RegressorMixin, BaseEstimator):
             ``(y_1, y_2)`` for 4 movements; equal to ``predict(u[None])[0]`` to rounding.
             Values are not checked for NaN (NaN in gives NaN out).
         """
-        columns = self.__dict__.get("_control_columns")
+        d = self.__dict__
+        columns = d.get("_control_columns")
         if columns is None:
             raise NotFittedError(
                 f"This {type(self).__name__} instance is not fitted yet. Call 'fit' with "
                 "calibration data before using predict_one."
             )
-        values = u.tolist() if type(u) is np.ndarray and u.ndim == 1 else u
-        if type(values) is not list:
-            arr = np.asarray(u, dtype=np.float64)
-            values = arr.tolist() if arr.ndim == 1 else None
+        if type(u) is list:
+            values = u
+        else:
+            values = u.tolist() if type(u) is np.ndarray and u.ndim == 1 else u
+            if type(values) is not list:
+                arr = np.asarray(u, dtype=np.float64)
+                values = arr.tolist() if arr.ndim == 1 else None
         if values is None or len(values) != len(columns):
             raise ModelError(
                 f"u must have shape ({len(columns)},) (one MAV per channel), got {np.shape(u)}"
+            )
+        rows = d.get("_control_rows_8x2")
+        if rows is not None:  # 8 channels, 2 DoF: the loop below written out, same sums
+            (a0, a1, a2, a3, a4, a5, a6, a7), (b0, b1, b2, b3, b4, b5, b6, b7) = rows
+            v0, v1, v2, v3, v4, v5, v6, v7 = values
+            return (
+                (((((((0.0 + a0 * v0) + a1 * v1) + a2 * v2) + a3 * v3) + a4 * v4) + a5 * v5)
+                 + a6 * v6) + a7 * v7,
+                (((((((0.0 + b0 * v0) + b1 * v1) + b2 * v2) + b3 * v3) + b4 * v4) + b5 * v5)
+                 + b6 * v6) + b7 * v7,
             )
         if len(columns[0]) == 2:  # the paper's 2 DoF: one loop, two accumulators
             y1 = y2 = 0.0

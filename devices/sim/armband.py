@@ -23,6 +23,7 @@ sessions/examples/{balance,target-acquisition}-dry-run.toml --population 12``).
 from __future__ import annotations
 
 import math
+from bisect import bisect_right
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -149,44 +150,72 @@ class ArmbandWorld:
         self.origin_s = float(origin_s)
         self.t = self.origin_s
         self._n_steps = 0
+        self._next_t = self.origin_s + 1 * self.dt     # the time of step _n_steps + 1
         self.emg_rate_hz = emg_rate_hz
         self._emg_per_step = int(round(emg_rate_hz / step_rate_hz))
         self._imu_every = max(1, int(round(step_rate_hz / imu_rate_hz)))
-        self._w = np.asarray(profile.synergies)                    # (8, 4)
-        self._rest = np.asarray(profile.rest_level)
-        self._load = np.asarray(profile.posture_load)
+        # the per-step arithmetic runs on plain floats (numpy's per-call cost dwarfs 8 values)
+        w = [[float(v) for v in row] for row in profile.synergies]
+        if len(w) != 8 or any(len(row) != len(MOVEMENTS) for row in w):
+            raise ValueError(f"ArmbandProfile.synergies of {profile.subject!r}: expected 8 rows "
+                             f"(channels) of {len(MOVEMENTS)} weights (movements {MOVEMENTS}), "
+                             f"got {[len(row) for row in w]}")
+        self._w_flat = tuple(v for row in w for v in row)        # (8, 4), row by row
+        self._rest_list = [float(v) for v in profile.rest_level]
+        self._load_list = [float(v) for v in profile.posture_load]
+        for name, values in (("rest_level", self._rest_list), ("posture_load", self._load_list)):
+            if len(values) != 8:
+                raise ValueError(f"ArmbandProfile.{name} of {profile.subject!r}: expected 8 "
+                                 f"values (one per channel), got {len(values)}")
+        self._rest_gain: list[float] = []   # (rest + posture) * gain at _rest_gamma
+        self._rest_gamma: float | None = None
         self.emg = MyoEmgStream(self.rng, emg_rate_hz, self.origin_s)
         # subject state
         self.gamma = 0.0                   # forearm angle from the vertical (rad)
         self.cue: tuple[str, float] = ("rest", -1e9)
-        self.prompt_levels = np.zeros(4)   # prompted activation (calibration)
+        self.prompt_levels = [0.0, 0.0, 0.0, 0.0]   # prompted activation (calibration)
         self.target: tuple[float, float] | None = None
         self.cursor_visible = True
         self.cursor = (0.0, 0.0)           # what the screen shows
+        # cursors shown, with the time each was shown (increasing; _seen_t holds the times)
         self._seen: list[tuple[float, tuple[float, float]]] = [(-1e9, (0.0, 0.0))]
+        self._seen_t: list[float] = [-1e9]
         self.intent = [0.0, 0.0]
         self._act = [0.0, 0.0, 0.0, 0.0]
         self._act_alpha = min(1.0, self.dt / 0.05)
         self._gbuf: list[float] = []
         self._gi = 0
+        # IMU rows taken, not yet drained; sample j (from 0) is taken at step (j + 1) *
+        # _imu_every and stamped from _imu_times, the times of the next samples computed at once
         self._imu_buf: list[list[float]] = []
-        self._imu_t: list[float] = []
+        self._imu_drained = 0
+        self._imu_times = np.empty(0)
+        self._imu_times_j0 = 0
+        self._gravity = (0.0, 0.0, 1.0)    # (gamma, sin gamma, cos gamma)
 
     # -- what the devices and the experimenter do to the world ---------------------------------
 
     def show(self, **state: object) -> None:
-        if "cue" in state:
-            self.cue = (str(state["cue"]), self.t)
-        if "prompt_levels" in state:
-            self.prompt_levels = np.asarray(state["prompt_levels"], dtype=float)
-        if "target" in state:
-            tgt = state["target"]
-            self.target = None if tgt is None else (float(tgt[0]), float(tgt[1]))  # type: ignore[index]
         if "cursor" in state:
             self.cursor = tuple(state["cursor"])  # type: ignore[assignment]
             self._seen.append((self.t, self.cursor))
+            self._seen_t.append(self.t)
             if len(self._seen) > 64:
                 del self._seen[:32]
+                del self._seen_t[:32]
+            if len(state) == 1:                   # the control loop's every tick
+                return
+        if "cue" in state:
+            self.cue = (str(state["cue"]), self.t)
+        if "prompt_levels" in state:
+            levels = [float(v) for v in state["prompt_levels"]]  # type: ignore[attr-defined]
+            if len(levels) != len(MOVEMENTS):
+                raise ValueError(f"prompt_levels: expected {len(MOVEMENTS)} levels, one per "
+                                 f"movement {list(MOVEMENTS)}, got {len(levels)}")
+            self.prompt_levels = levels
+        if "target" in state:
+            tgt = state["target"]
+            self.target = None if tgt is None else (float(tgt[0]), float(tgt[1]))  # type: ignore[index]
         if "cursor_visible" in state:
             self.cursor_visible = bool(state["cursor_visible"])
 
@@ -200,19 +229,19 @@ class ArmbandWorld:
     # -- behaviour -----------------------------------------------------------------------------
 
     def _cursor_seen(self) -> tuple[float, float]:
-        when = self.t - self.profile.reaction_time_s
-        for ts, c in reversed(self._seen):
-            if ts <= when:
-                return c
-        return (0.0, 0.0)
+        """The last cursor shown at least a reaction time ago (the origin before any)."""
+        i = bisect_right(self._seen_t, self.t - self.profile.reaction_time_s)
+        return self._seen[i - 1][1] if i else (0.0, 0.0)
 
     def _intended_activations(self) -> list[float]:
         p = self.profile
         cue, since = self.cue
         if cue == "follow-prompt":        # calibration: follow the prompted levels
-            noise = self._gauss4()
-            return [a * p.max_effort * (1.0 + 0.5 * p.motor_noise * n)
-                    for a, n in zip(self.prompt_levels.tolist(), noise)]
+            g = self._gauss4()
+            e, k = p.max_effort, 0.5 * p.motor_noise
+            a0, a1, a2, a3 = self.prompt_levels
+            return [a0 * e * (1.0 + k * g[0]), a1 * e * (1.0 + k * g[1]),
+                    a2 * e * (1.0 + k * g[2]), a3 * e * (1.0 + k * g[3])]
         if cue == "reach" and self.target is not None and self.t - since > p.reaction_time_s:
             d1, d2 = self.intent
             if self.cursor_visible:   # integrate the seen error (delayed by the reaction time)
@@ -224,48 +253,104 @@ class ArmbandWorld:
             d1 = -lim if d1 < -lim else (lim if d1 > lim else d1)
             d2 = -lim if d2 < -lim else (lim if d2 > lim else d2)
             self.intent = [d1, d2]
-            a = (d1 if d1 > 0 else 0.0, d2 if d2 > 0 else 0.0,
-                 -d1 if d1 < 0 else 0.0, -d2 if d2 < 0 else 0.0)
             # signal-dependent motor noise on each movement's drive
-            return [ai * (1.0 + p.motor_noise * n) for ai, n in zip(a, self._gauss4())]
+            g = self._gauss4()
+            s = p.motor_noise
+            return [(d1 if d1 > 0 else 0.0) * (1.0 + s * g[0]),
+                    (d2 if d2 > 0 else 0.0) * (1.0 + s * g[1]),
+                    (-d1 if d1 < 0 else 0.0) * (1.0 + s * g[2]),
+                    (-d2 if d2 < 0 else 0.0) * (1.0 + s * g[3])]
         # relax (rest, hold with the hand relaxed, or before reacting)
         self.intent = [0.0, 0.0]
         return [0.0, 0.0, 0.0, 0.0]
 
     def _gauss4(self) -> list[float]:
-        if self._gi + 4 > len(self._gbuf):
+        """The next four standard normal draws (drawn from :attr:`rng` 4096 at a time)."""
+        i = self._gi + 4
+        if i > len(self._gbuf):
             self._gbuf = self.rng.standard_normal(4096).tolist()
-            self._gi = 0
-        self._gi += 4
-        return self._gbuf[self._gi - 4:self._gi]
+            i = 4
+        self._gi = i
+        return self._gbuf[i - 4:i]
 
     def advance(self, t_s: float) -> None:
-        while self.origin_s + (self._n_steps + 1) * self.dt <= t_s + 1e-9:
+        while self._next_t <= t_s + 1e-9:
             self._step()
+
+    def _rest_levels(self) -> list[float]:
+        """``(rest + posture load (1 - cos gamma)) * gain`` per channel, at the current gamma."""
+        gamma = self.gamma
+        if gamma != self._rest_gamma:
+            gain = self.profile.gain
+            if gamma:
+                k = 1.0 - math.cos(gamma)
+                self._rest_gain = [(r + ld * k) * gain
+                                   for r, ld in zip(self._rest_list, self._load_list)]
+            else:
+                self._rest_gain = [(r + 0.0) * gain for r in self._rest_list]
+            self._rest_gamma = gamma
+        return self._rest_gain
 
     def _step(self) -> None:
         p = self.profile
-        self._n_steps += 1
-        self.t = self.origin_s + self._n_steps * self.dt
-        a = self._intended_activations()
+        n_steps = self._n_steps = self._n_steps + 1
+        t = self.t = self.origin_s + n_steps * self.dt
+        self._next_t = self.origin_s + (n_steps + 1) * self.dt
+        a0, a1, a2, a3 = self._intended_activations()
         # antagonist co-activation at high intensity: movement k recruits its opposite k +- 2
         knee, co = p.coactivation_knee, p.coactivation
-        ex = [(v - knee) * co if v > knee else 0.0 for v in a]
+        e0 = (a0 - knee) * co if a0 > knee else 0.0
+        e1 = (a1 - knee) * co if a1 > knee else 0.0
+        e2 = (a2 - knee) * co if a2 > knee else 0.0
+        e3 = (a3 - knee) * co if a3 > knee else 0.0
         alpha = self._act_alpha
         act = self._act
-        for k, opp in ((0, 2), (1, 3), (2, 0), (3, 1)):
-            v = a[k] + ex[opp]
-            v = 0.0 if v < 0.0 else (1.0 if v > 1.0 else v)
-            act[k] += (v - act[k]) * alpha
-        fatigue = 1.0 + p.fatigue_per_h * self.t / 3600.0
-        posture = self._load * (1.0 - math.cos(self.gamma)) if self.gamma else 0.0
-        level = np.dot(self._w, act) * (fatigue * p.gain) + (self._rest + posture) * p.gain
-        self.emg.emit(level, self._emg_per_step)
-        if self._n_steps % self._imu_every == 0:
-            q = quaternion_about_x(self.gamma + 0.01 * self._gauss4()[0])
-            self._imu_buf.append([*q, 0.0, math.sin(self.gamma), math.cos(self.gamma),
-                                  0.0, 0.0, 0.0])
-            self._imu_t.append(self.t)
+        v = a0 + e2
+        v = 0.0 if v < 0.0 else (1.0 if v > 1.0 else v)
+        c0 = act[0] + (v - act[0]) * alpha
+        v = a1 + e3
+        v = 0.0 if v < 0.0 else (1.0 if v > 1.0 else v)
+        c1 = act[1] + (v - act[1]) * alpha
+        v = a2 + e0
+        v = 0.0 if v < 0.0 else (1.0 if v > 1.0 else v)
+        c2 = act[2] + (v - act[2]) * alpha
+        v = a3 + e1
+        v = 0.0 if v < 0.0 else (1.0 if v > 1.0 else v)
+        c3 = act[3] + (v - act[3]) * alpha
+        act[0], act[1], act[2], act[3] = c0, c1, c2, c3
+        fg = (1.0 + p.fatigue_per_h * t / 3600.0) * p.gain
+        # level = (synergies @ act) * fg + rest levels, written out for the 8 channels (sCM:
+        # the weight of movement M on channel C). Each channel's four products are summed as
+        # (0 + 2) + (1 + 3), the order of numpy's matrix-vector product (OpenBLAS), so that the
+        # levels equal ``synergies @ act`` bit for bit
+        (s00, s01, s02, s03, s10, s11, s12, s13, s20, s21, s22, s23, s30, s31, s32, s33,
+         s40, s41, s42, s43, s50, s51, s52, s53, s60, s61, s62, s63, s70, s71, s72, s73,
+         ) = self._w_flat
+        r0, r1, r2, r3, r4, r5, r6, r7 = (self._rest_gain if self.gamma == self._rest_gamma
+                                          else self._rest_levels())
+        self.emg.emit([((s00 * c0 + s02 * c2) + (s01 * c1 + s03 * c3)) * fg + r0,
+                       ((s10 * c0 + s12 * c2) + (s11 * c1 + s13 * c3)) * fg + r1,
+                       ((s20 * c0 + s22 * c2) + (s21 * c1 + s23 * c3)) * fg + r2,
+                       ((s30 * c0 + s32 * c2) + (s31 * c1 + s33 * c3)) * fg + r3,
+                       ((s40 * c0 + s42 * c2) + (s41 * c1 + s43 * c3)) * fg + r4,
+                       ((s50 * c0 + s52 * c2) + (s51 * c1 + s53 * c3)) * fg + r5,
+                       ((s60 * c0 + s62 * c2) + (s61 * c1 + s63 * c3)) * fg + r6,
+                       ((s70 * c0 + s72 * c2) + (s71 * c1 + s73 * c3)) * fg + r7],
+                      self._emg_per_step)
+        if n_steps % self._imu_every == 0:
+            gamma, sin_g, cos_g = self._gravity
+            if gamma != self.gamma or not gamma:     # (not cached at 0: sin(-0.0) is -0.0)
+                gamma = self.gamma
+                sin_g, cos_g = math.sin(gamma), math.cos(gamma)
+                self._gravity = (gamma, sin_g, cos_g)
+            i = self._gi + 4                                 # _gauss4, of which one is used
+            if i > len(self._gbuf):
+                self._gbuf = self.rng.standard_normal(4096).tolist()
+                i = 4
+            self._gi = i
+            half = (gamma + 0.01 * self._gbuf[i - 4]) / 2    # quaternion_about_x
+            self._imu_buf.append([math.cos(half), math.sin(half), 0.0, 0.0, 0.0,
+                                  sin_g, cos_g, 0.0, 0.0, 0.0])
 
     # -- sensors -------------------------------------------------------------------------------
 
@@ -273,9 +358,18 @@ class ArmbandWorld:
         return self.emg.drain()
 
     def drain_imu(self) -> tuple[np.ndarray, np.ndarray]:
-        if not self._imu_buf:
+        buf = self._imu_buf
+        if not buf:
             return np.empty((0, 10)), np.empty(0)
-        data, t = np.array(self._imu_buf), np.array(self._imu_t)
-        self._imu_buf.clear()
-        self._imu_t.clear()
-        return data, t
+        n = len(buf)
+        data = np.array(buf)
+        buf.clear()
+        j0 = self._imu_drained
+        self._imu_drained = j0 + n
+        i = j0 - self._imu_times_j0
+        if i + n > len(self._imu_times):    # the times of the next 4096 samples at once
+            self._imu_times_j0 = j0
+            steps = np.arange(j0 + 1, j0 + max(n, 4096) + 1) * self._imu_every
+            self._imu_times = self.origin_s + steps * self.dt    # as self.t of those steps
+            i = 0
+        return data, self._imu_times[i:i + n]

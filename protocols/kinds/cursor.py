@@ -4,6 +4,7 @@ and hold-posture, on a cursor driven by a 2-D myoelectric decoder."""
 from __future__ import annotations
 
 import math
+from bisect import bisect_right
 from collections.abc import Iterator
 from typing import Annotated, Any, Literal
 
@@ -117,6 +118,38 @@ def _set_posture(ctx: TrialContext, angle: float | None) -> None:
                         action="set-posture", gamma_rad=angle)
 
 
+class _Prompt:
+    """The activation levels a calibration prompts, piecewise linear in time.
+
+    Parameters
+    ----------
+    segments : list of (movement, duration_s, from, to)
+        One after the other from time 0: movement ``movement`` goes linearly from level
+        ``from`` to ``to`` over ``duration_s`` (> 0), the other movements stay at 0.
+    """
+
+    def __init__(self, segments: list[tuple[int, float, float, float]]) -> None:
+        import numpy as np
+
+        self.segments = segments
+        self.ends = np.cumsum([d for _, d, _, _ in segments]).tolist()
+        self.starts = [e - d for e, (_, d, _, _) in zip(self.ends, segments)]
+        self._last = len(segments) - 1
+
+    def levels(self, elapsed_s: float) -> list[float]:
+        """The prompted level of each movement ``elapsed_s`` after the start (the last
+        segment's end level after the end, the first's start level before the start)."""
+        k = bisect_right(self.ends, elapsed_s)    # the segment elapsed_s falls in
+        if k > self._last:
+            k = self._last
+        m, dur, a, b = self.segments[k]
+        frac = (elapsed_s - self.starts[k]) / dur
+        frac = 0.0 if frac < 0.0 else (1.0 if frac > 1.0 else frac)
+        levels = [0.0] * len(MOVEMENTS)
+        levels[m] = a + (b - a) * frac
+        return levels
+
+
 @register_kind
 class ScreenGuidedCalibrationKind(TrialKind):
     """Prompt ramps of each of the four movements, record the EMG with the prompted levels.
@@ -163,7 +196,7 @@ class ScreenGuidedCalibrationKind(TrialKind):
                              (m, s.hold_s, 1.0, 1.0), (m, s.ramp_s, 1.0, 0.0)]
         segments.append((0, s.rest_s, 0.0, 0.0))
         total = sum(d for _, d, _, _ in segments)
-        ends = np.cumsum([d for _, d, _, _ in segments])
+        prompt = _Prompt(segments)
         spec = ctx.protocol.roles[emg_role]
         r_emg = ctx.emg_stream(emg_role, expected_s=total + 1)
         r_prompt = ctx.recorder.stream("prompt", list(MOVEMENTS), "activation",
@@ -176,25 +209,24 @@ class ScreenGuidedCalibrationKind(TrialKind):
         emg.read()
         if imu is not None:
             imu.read()
-        levels = np.zeros(len(MOVEMENTS))
+        prompt_at, show, read_emg = prompt.levels, screen.show, emg.read
+        add_prompt, add_emg = r_prompt.append_row, r_emg.append_block
+        read_imu = imu.read if imu is not None else None
+        add_imu = r_imu.append_block if r_imu is not None else None
 
         def on_tick(t: float) -> bool:
-            k = min(int(np.searchsorted(ends, t - t0, side="right")), len(segments) - 1)
-            m, dur, a, b = segments[k]
-            start = ends[k] - dur
-            frac = min(max((t - t0 - start) / dur, 0.0), 1.0)
-            levels[:] = 0.0
-            levels[m] = a + (b - a) * frac
-            screen.show(prompt_levels=levels.tolist())
-            r_prompt.append_row(t, levels)
-            blk = emg.read()
+            elapsed = t - t0
+            levels = prompt_at(elapsed)
+            show(prompt_levels=levels)
+            add_prompt(t, levels)
+            blk = read_emg()
             if len(blk.t_s):
-                r_emg.append_block(blk.t_s, blk.data)
-            if imu is not None:
-                ib = imu.read()
+                add_emg(blk.t_s, blk.data)
+            if read_imu is not None:
+                ib = read_imu()
                 if len(ib.t_s):
-                    r_imu.append_block(ib.t_s, ib.data)
-            return t - t0 >= total - 1e-9
+                    add_imu(ib.t_s, ib.data)
+            return elapsed >= total - 1e-9
 
         tick_loop(ctx, on_tick, max_duration_s=total + 1.0)
         screen.show(cue="rest", prompt_levels=[0.0] * len(MOVEMENTS))
@@ -263,7 +295,10 @@ class _CursorPipeline:
                  total_s: float) -> None:
         import numpy as np
 
+        from handlab.models.posture import forearm_angle_one
+
         emg_role, imu_role, screen_role = _roles(ctx)
+        self._forearm_angle = forearm_angle_one
         self.ctx = ctx
         self.emg = ctx.device(emg_role)
         self.imu = ctx.device(imu_role) if imu_role else None
@@ -289,10 +324,6 @@ class _CursorPipeline:
             self.imu.read()
 
     def tick(self, t: float) -> tuple[float, float]:
-        import numpy as np
-
-        from handlab.models.posture import forearm_angle_one
-
         blk = self.emg.read()
         if len(blk.t_s):
             self.envelope = self.chain.process(blk.data)[-1]
@@ -301,12 +332,11 @@ class _CursorPipeline:
             ib = self.imu.read()
             if len(ib.t_s):
                 self.r_imu.append_block(ib.t_s, ib.data)
-                self.gamma = forearm_angle_one(*ib.data[-1, :4].tolist())
-        u = self.envelope
+                self.gamma = self._forearm_angle(*ib.data[-1, :4].tolist())
         if self.comp is not None:
-            u = self.comp.transform_one(u, self.gamma)
-        else:
-            u = np.maximum(u, 0.0)
+            u = self.comp.transform_one(self.envelope, self.gamma)
+        else:                             # clip at 0 (NaN stays NaN)
+            u = [0.0 if v < 0.0 else v for v in self.envelope.tolist()]
         x, y = self.decoder.predict_one(u)
         r = math.hypot(x, y)
         if r > 1.0:                       # the control range is the unit disc

@@ -24,15 +24,17 @@ def _reference(seed: int, rate: float, plan: list[tuple[np.ndarray, int]]) -> np
     return np.concatenate(rows)
 
 
+@pytest.mark.parametrize("as_list", [False, True])
 @pytest.mark.parametrize("rate", [200.0, 50.0])
-def test_drained_blocks_hold_every_emitted_sample_once_in_order(rate: float) -> None:
+def test_drained_blocks_hold_every_emitted_sample_once_in_order(rate: float,
+                                                                as_list: bool) -> None:
     r = np.random.default_rng(3)
     plan = [(r.uniform(0.0, 400.0, 8), int(r.integers(0, 7))) for _ in range(8000)]
     stream = MyoEmgStream(np.random.default_rng(11), rate, 12.5)
     expected = _reference(11, rate, plan)
     blocks, times = [], []
     for level, n in plan:
-        stream.emit(level, n)
+        stream.emit(level.tolist() if as_list else level, n)   # the armband world: a list
         if r.random() < 0.4:                  # drains at another pace than the steps
             data, t = stream.drain()
             assert data.shape == (len(t), 8)
@@ -61,3 +63,43 @@ def test_a_drained_block_is_the_callers_own() -> None:
     np.testing.assert_array_equal(first, kept)
     empty, t = stream.drain()
     assert empty.shape == (0, 8) and t.shape == (0,)
+
+
+def test_a_level_changed_after_its_emit_changes_nothing() -> None:
+    plan = [(np.full(8, 30.0), 4), (np.linspace(0.0, 300.0, 8), 3), (np.full(8, 90.0), 4)]
+    expected = _reference(2, 200.0, plan)
+    stream = MyoEmgStream(np.random.default_rng(2), 200.0, 0.0)
+    for level, n in plan:
+        stream.emit(level, n)
+        level *= 0.5                               # the caller's array, reused
+    np.testing.assert_array_equal(stream.drain()[0], expected)
+
+
+def test_rounding_and_clipping_keep_the_sign_of_zero_and_the_int8_bounds() -> None:
+    stream = MyoEmgStream(np.random.default_rng(0), 200.0, 0.0)
+    level = np.array([0.0, 1e-3, 1e6, 1e6, 0.5, 2.0, 127.4, 128.6])
+    stream.emit(level, 64)
+    got, _ = stream.drain()
+    carrier = stream._carrier[:64]
+    expected = np.maximum(np.minimum(np.rint(carrier * level), 127.0), -128.0)
+    assert got.tobytes() == expected.tobytes()     # -0.0 stays -0.0, as the ufuncs give it
+    assert np.signbit(got[:, 1]).any() and got[:, 2:4].min() == -128 and got[:, 2:4].max() == 127
+
+
+@pytest.mark.parametrize("rate", [200.0, 50.0, 1000.0])
+def test_the_carrier_filter_is_designed_once_per_rate_as_before(rate: float) -> None:
+    import math
+
+    from scipy import signal
+
+    sos = signal.butter(4, [20.0, min(90.0, 0.45 * rate)], btype="bandpass", fs=rate,
+                        output="sos")
+    _, h = signal.sosfreqz(sos, worN=2048, fs=rate)
+    gain = 1.0 / math.sqrt(float(np.mean(np.abs(h) ** 2)))
+    a = MyoEmgStream(np.random.default_rng(0), rate, 0.0)
+    b = MyoEmgStream(np.random.default_rng(0), int(rate), 0.0)
+    for stream in (a, b):
+        assert stream._band.tobytes() == sos.tobytes() and stream._gain == gain
+    a._band[0, 0] = 7.0                        # each stream has its own copy
+    assert b._band.tobytes() == sos.tobytes()
+    assert MyoEmgStream(np.random.default_rng(0), rate, 0.0)._band.tobytes() == sos.tobytes()

@@ -238,6 +238,34 @@ def test_predict_one_equals_predict(cls, rng):
     assert dec.predict_one(tuple(u[0])) == dec.predict_one(u[0])
 
 
+def _predict_one_by_loop(dec, u) -> tuple[float, ...]:
+    """predict_one's arithmetic written plainly: per DoF, 0.0 plus each channel's product in
+    channel order."""
+    out = [0.0] * dec.control_weights_.shape[0]
+    for w_col, v in zip(dec.control_weights_.T.tolist(), np.asarray(u, dtype=float).tolist()):
+        for j, w in enumerate(w_col):
+            out[j] += w * v
+    return tuple(out)
+
+
+@pytest.mark.parametrize("cls", DECODERS)
+def test_predict_one_of_8_channels_and_2_dof_sums_as_the_loop(cls, rng):
+    a = _prompts()
+    dec = cls().fit(_emg(a, rng, noise=0.02, coactivation=0.3), a)
+    assert dec._control_rows_8x2 is not None           # the written-out path
+    rows = [rng.uniform(0.0, 1.2, 8), rng.uniform(0.0, 1e-300, 8), rng.uniform(0.0, 1e300, 8),
+            np.zeros(8), -np.zeros(8), np.array([0.0, np.nan, 1, 2, 3, 4, 5, 6]),
+            np.array([np.inf, 0, 0, 0, 0, 0, 0, 1.0]), *rng.standard_normal((200, 8))]
+    for u in rows:
+        want = _predict_one_by_loop(dec, u)
+        for given in (u, u.tolist(), tuple(u)):
+            got = dec.predict_one(given)
+            assert type(got) is tuple and all(type(v) is float for v in got)
+            assert np.array(got).tobytes() == np.array(want).tobytes()   # bit for bit, NaN too
+    other = cls.from_state(*dec.to_state())
+    assert other.predict_one(rows[0]) == dec.predict_one(rows[0])
+
+
 @pytest.mark.parametrize("n_movements", [2, 6])
 def test_other_numbers_of_dof(n_movements, rng):
     d = n_movements // 2
@@ -249,6 +277,7 @@ def test_other_numbers_of_dof(n_movements, rng):
         assert out.shape == (len(a), d)
         np.testing.assert_allclose(out[:n_movements], mixing_matrix(n_movements).T, atol=1e-8)
         np.testing.assert_allclose(dec.predict_one((a @ w.T)[5]), out[5], atol=1e-12)
+        assert dec.predict_one((a @ w.T)[5]) == _predict_one_by_loop(dec, (a @ w.T)[5])
 
 
 # --------------------------------------------------------------------------- errors
