@@ -18,9 +18,34 @@ import hashlib
 import sys
 import tempfile
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
+from typing import Any
 
-__all__ = ["measure", "main"]
+__all__ = ["measure", "main", "engine", "engine_label"]
+
+
+@contextmanager
+def engine(name: str) -> Iterator[dict[str, Any]]:
+    """The population options of engine ``name`` (``1``, ``2``: local workers; ``cluster``: a
+    2-worker LocalCluster on 127.0.0.1, started here and closed after the block)."""
+    if name != "cluster":
+        yield {"workers": int(name)}
+        return
+    from distributed import LocalCluster
+
+    cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                           host="127.0.0.1", dashboard_address=None)
+    try:
+        yield {"scheduler": cluster.scheduler_address}
+    finally:
+        cluster.close()
+
+
+def engine_label(name: str) -> str:
+    return ("2-worker LocalCluster" if name == "cluster"
+            else f"{name} local worker{'s' if name != '1' else ''}")
 
 
 def _rows_digest(folder: Path, n: int) -> list[str]:
@@ -43,33 +68,18 @@ def measure(session: Path, population: int, engines: list[str]) -> list[str]:
 
     lines, digests, base = [], {}, None
     with tempfile.TemporaryDirectory(prefix="handlab-throughput-") as tmp:
-        for engine in engines:
-            folder = Path(tmp) / f"pop-{engine}"
-            kwargs: dict = {}
-            cluster = None
-            if engine == "cluster":
-                from distributed import LocalCluster
-
-                cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                                       host="127.0.0.1", dashboard_address=None)
-                kwargs["scheduler"] = cluster.scheduler_address
-            else:
-                kwargs["workers"] = int(engine)
-            try:
+        for name in engines:
+            folder = Path(tmp) / f"pop-{name}"
+            with engine(name) as kwargs:
                 t0 = time.perf_counter()
                 simulate_population(session, folder, population, after=write_subject_rows,
                                     **kwargs)
                 wall = time.perf_counter() - t0
-            finally:
-                if cluster is not None:
-                    cluster.close()
-            digests[engine] = _rows_digest(folder, population)
+            digests[name] = _rows_digest(folder, population)
             rate = population / wall * 60.0
             if base is None:
                 base = wall
-            label = ("2-worker LocalCluster" if engine == "cluster"
-                     else f"{engine} local worker{'s' if engine != '1' else ''}")
-            lines.append(f"{label:24s} {population} subjects in {wall:7.1f} s  "
+            lines.append(f"{engine_label(name):24s} {population} subjects in {wall:7.1f} s  "
                          f"{rate:6.2f} subjects/min  speed-up over the first {base / wall:4.2f}x")
     first = next(iter(digests.values()))
     same = all(d == first for d in digests.values())

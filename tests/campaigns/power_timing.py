@@ -23,6 +23,8 @@ import sys
 import time
 from pathlib import Path
 
+from tests.campaigns.population_throughput import engine, engine_label
+
 __all__ = ["measure", "main"]
 
 
@@ -40,38 +42,26 @@ def measure(session: Path, out: Path, population: int, sizes: str, draws: int,
     lines: list[str] = []
     tables: dict[str, bytes] = {}
     base = None
-    for engine in engines:
-        folder = out / f"engine-{engine}"
+    for name in engines:
+        folder = out / f"engine-{name}"
         for old in (folder, Path(f"{folder}.population")):
             if old.exists():
                 shutil.rmtree(old)
-        cluster = None
-        if engine == "cluster":
-            from distributed import LocalCluster
-
-            cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                                   host="127.0.0.1", dashboard_address=None)
-            flags = ["--scheduler", cluster.scheduler_address]
-        else:
-            flags = ["--workers", engine]
-        try:
+        with engine(name) as options:
+            flags = [f"--{key}={value}" for key, value in options.items()]
             t0 = time.perf_counter()
             done = subprocess.run(_command(session, folder, population, sizes, draws, flags),
                                   capture_output=True, text=True)
             wall = time.perf_counter() - t0
-        finally:
-            if cluster is not None:
-                cluster.close()
         if done.returncode != 0:
-            lines.append(f"{engine}: handlab power failed ({done.returncode}): "
+            lines.append(f"{name}: handlab power failed ({done.returncode}): "
                          f"{done.stderr.strip()[-2000:]}")
             continue
-        tables[engine] = (folder / "power.csv").read_bytes()
+        tables[name] = (folder / "power.csv").read_bytes()
         if base is None:
             base = wall
-        label = ("2-worker LocalCluster" if engine == "cluster"
-                 else f"{engine} local worker{'s' if engine != '1' else ''}")
-        lines.append(f"{label:24s} {population} subjects, {draws} draws per n: {wall:8.1f} s  "
+        lines.append(f"{engine_label(name):24s} {population} subjects, {draws} draws per n: "
+                     f"{wall:8.1f} s  "
                      f"({wall / 60.0:5.1f} min)  speed-up over the first {base / wall:4.2f}x")
     if len(tables) == len(engines):
         first = next(iter(tables.values()))
