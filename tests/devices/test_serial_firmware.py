@@ -218,7 +218,9 @@ def test_bad_checksum_and_banner_alike(backend: str, request: pytest.FixtureRequ
 
 @needs_gxx
 def test_smart_glove_firmware_prints_the_smart_glove_line_format(board: Callable) -> None:
-    port = board("smart-glove", HANDLAB_SIM_ADS="812,790", HANDLAB_SIM_ANALOG="17")
+    # the banner comes after pyserial's open() flushed input, as behind a real bootloader
+    port = board("smart-glove", HANDLAB_BOOT_MS="300", HANDLAB_SIM_ADS="812,790",
+                 HANDLAB_SIM_ANALOG="17")
     talk = _Talk(port)
     try:
         samples, comments, deadline = [], [], time.monotonic() + 3.0
