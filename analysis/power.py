@@ -31,7 +31,10 @@ from scipy import stats as _st
 
 from handlab.analysis.errors import AnalysisError
 from handlab.analysis.power_tests import Excluded, SubjectTests, subject_tests
+from handlab.analysis.report_esf import amputee_subjects
+from handlab.analysis.store_io import session_protocol, trials_table
 from handlab.analysis.stats import StatsError, _effect
+from handlab.sessions.store import StoreReader
 
 __all__ = ["POWER_COLUMNS", "PILOT_COLUMNS", "ROWS_FILE", "write_subject_rows",
            "population_trials", "simulated_power", "pilot_power", "clopper_pearson",
@@ -55,8 +58,6 @@ def _with_groups(reader: Any, table: pd.DataFrame) -> pd.DataFrame:
     """``table`` with a boolean ``amputee`` column: whether the row's (session, subject) is in
     the amputee group (:func:`handlab.analysis.report_esf.amputee_subjects`), before subjects
     are relabelled."""
-    from handlab.analysis.report_esf import amputee_subjects
-
     if table.empty:
         return table.assign(amputee=pd.Series(dtype=bool))
     pairs = amputee_subjects(reader)
@@ -68,9 +69,6 @@ def write_subject_rows(store_path: Path, folder: Path) -> None:
     """Write the trials table of one subject's store (with its ``kind`` column and the
     subject's group, ``amputee``) to ``folder/rows.csv``: the population hook that keeps the
     analysis rows beside the store."""
-    from handlab.analysis.store_io import trials_table
-    from handlab.sessions.store import StoreReader
-
     with StoreReader(store_path) as reader:
         table = _with_groups(reader, trials_table(reader, with_kind=True))
     table.to_csv(Path(folder) / ROWS_FILE, index=False)
@@ -371,9 +369,6 @@ def _pooled_pilot(t: SubjectTests, y: np.ndarray, sizes: list[int],
 def store_tests(store_path: str | Path) -> tuple[list[SubjectTests], list[str], dict[str, Any]]:
     """The tests of a finished study's store (its first session's protocol), its sections
     without tests and the protocol."""
-    from handlab.analysis.store_io import session_protocol, trials_table
-    from handlab.sessions.store import StoreReader
-
     path = Path(store_path)
     if not path.is_file():
         raise AnalysisError(f"--pilot: store {str(path)!r} does not exist")

@@ -22,7 +22,8 @@ simulated again. An interrupted sweep therefore resumes with the subjects still 
 later sweep of the same population reuses every finished subject.
 
 Workers: local processes (one process per subject, at most one per core by default, started
-by a ``multiprocessing`` fork server), or a Dask distributed cluster given its scheduler
+by a ``multiprocessing`` fork server that has imported the code a subject's run needs, see
+:mod:`handlab.sessions.warm`), or a Dask distributed cluster given its scheduler
 address (``tcp://host:port``); with Dask the population folder must be on a file system
 every worker can write.
 
@@ -395,6 +396,17 @@ def _process_main(task: _SubjectTask, conn: Any) -> None:
     conn.close()
 
 
+def _preloaded(tasks: Sequence[_SubjectTask]) -> list[str]:
+    """The modules the fork server imports before it forks a subject's process: the runner,
+    this module, :mod:`handlab.sessions.warm` (every trial kind's numerical code, the simulated
+    devices, the models) and the module of each task's ``after`` hook that is part of handlab
+    (another hook's module may not be importable there, and is loaded when it is unpickled)."""
+    hooks = {getattr(t.after, "__module__", None) for t in tasks}
+    hooks = {m for m in hooks if isinstance(m, str) and m.startswith("handlab.")}
+    return ["handlab.sessions.runner", "handlab.sessions.population", "handlab.sessions.warm",
+            *sorted(hooks)]
+
+
 def _run_local(tasks: Sequence[_SubjectTask], workers: int, summary: PopulationSummary,
                say: Callable[[str], None]) -> None:
     """Run ``tasks`` on at most ``workers`` local processes, one process per subject, so that
@@ -403,7 +415,7 @@ def _run_local(tasks: Sequence[_SubjectTask], workers: int, summary: PopulationS
     from multiprocessing.connection import wait
 
     context = multiprocessing.get_context("forkserver")
-    context.set_forkserver_preload(["handlab.sessions.runner", "handlab.sessions.population"])
+    context.set_forkserver_preload(_preloaded(tasks))
     losses: dict[int, int] = {}
     queue = list(tasks)
     running: dict[Any, tuple[Any, _SubjectTask]] = {}     # sentinel -> (process, task)

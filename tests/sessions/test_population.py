@@ -5,6 +5,7 @@ from __future__ import annotations
 import functools
 import json
 import os
+import subprocess
 import sys
 import tomllib
 from pathlib import Path
@@ -336,3 +337,34 @@ def test_expand_plan_refuses_a_negative_first_position(short_session, tmp_path: 
     with pytest.raises(ProtocolError, match=r"subjects.first_position: expected a whole number "
                                             r">= 0 .*; got -3"):
         expand_plan(loaded.protocol.model, ["sim-01"], 1, first_position=-3)
+
+
+# -- the fork server's preload ---------------------------------------------------------------------
+
+def test_the_fork_server_preloads_what_a_subject_needs(tiny: Path, tmp_path: Path):
+    from handlab.sessions.population import _preloaded, _SubjectTask
+
+    def task(after):
+        return _SubjectTask(0, str(tmp_path), "", after)
+
+    assert _preloaded([task(None)]) == ["handlab.sessions.runner", "handlab.sessions.population",
+                                        "handlab.sessions.warm"]
+    # the analysis hook's module is loaded too; a module outside handlab is left to unpickling
+    assert _preloaded([task(write_subject_rows), task(functools.partial(kill_once, "x", 1)),
+                       task(lambda *_: None)])[3:] == ["handlab.analysis.power"]
+    code = ("import sys, handlab.sessions.warm\n"
+            "print(' '.join(sorted(sys.modules)))")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=120)
+    assert done.returncode == 0, done.stderr
+    loaded = set(done.stdout.split())
+    import handlab.devices.sim
+    import handlab.models
+    from handlab.sessions.warm import import_package
+
+    for package in (handlab.models, handlab.devices.sim):
+        names = import_package(package)
+        assert names and set(names) <= loaded
+    # every trial kind's numerical code (what TrialKind.preload imports)
+    assert {"handlab.models.synergy", "handlab.models.regression", "handlab.models.elm",
+            "handlab.models.rbf", "sklearn.svm"} <= loaded
