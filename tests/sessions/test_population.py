@@ -341,7 +341,7 @@ def test_expand_plan_refuses_a_negative_first_position(short_session, tmp_path: 
 
 # -- the fork server's preload ---------------------------------------------------------------------
 
-def test_the_fork_server_preloads_what_a_subject_needs(tiny: Path, tmp_path: Path):
+def test_the_fork_server_preloads_what_a_subject_needs(tmp_path: Path):
     from handlab.sessions.population import _preloaded, _SubjectTask
 
     def task(after):
