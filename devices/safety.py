@@ -37,8 +37,11 @@ from fractions import Fraction
 import numpy as np
 
 from handlab.models.checks import check_int, check_nonnegative, check_positive
+from handlab.models.compiled import KERNELS as _KERNELS
 
 from .errors import DeviceValueError, shown
+
+_clip_floats = _KERNELS.clip_floats if _KERNELS is not None else None
 
 #: Wording of the limit checks: "max_on_s must be a positive number; got nan".
 _LIMIT = "{name} must be {expected}; got {value}"
@@ -373,6 +376,8 @@ class HandLimits:
         """
         v = self.max_joint_velocity_rad_s
         values = qdot.tolist() if type(qdot) is np.ndarray else qdot
+        if _clip_floats is not None and type(values) is list:
+            return _clip_floats(values, v)      # the same floats, compiled
         return [(-v if x < -v else (v if x > v else x)) if x - x == 0.0 else 0.0
                 for x in values]
 

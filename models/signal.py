@@ -19,6 +19,13 @@ SciPy's compiled in-place kernel ``scipy.signal._sosfilt._sosfilt`` (the one ``s
 itself calls) after checking once, at import, that it agrees with the public function. If
 the private kernel is missing or disagrees, the public ``sosfilt`` is used instead: same
 numbers, slower.
+
+A block normally does not go through NumPy at all: ``models/_kernels.c``, a small C extension
+built with the package, runs every stage of a chain over the block in one call, with the same
+floating-point operations in the same order as the NumPy path (and as SciPy's kernel), so the
+two give identical numbers. Where the extension is not built (no C compiler at install time),
+or with ``HANDLAB_NO_KERNELS=1`` in the environment (:mod:`handlab.models.compiled`), the NumPy
+path runs instead; ``COMPILED`` says which one this process uses.
 """
 
 from __future__ import annotations
@@ -30,6 +37,7 @@ from typing import Any
 import numpy as np
 from scipy import signal as _sps
 
+from . import compiled as _compiled
 from .checks import check_finite, check_int, check_positive, did_you_mean
 from .errors import ModelError
 
@@ -184,6 +192,20 @@ def _check_sos(sos: Any) -> np.ndarray:
     return np.ascontiguousarray(arr)
 
 
+# --------------------------------------------------------------------------- compiled kernel
+
+# Stage codes of handlab.models._kernels.chain_inplace (see models/_kernels.c).
+_ST_SOS, _ST_RMS, _ST_MAV, _ST_ABS, _ST_SCALE = range(5)
+
+
+_chain_kernel: Callable[[np.ndarray, tuple[Any, ...]], None] | None = (
+    _compiled.KERNELS.chain_inplace if _compiled.KERNELS is not None else None)
+
+#: True when blocks run through the compiled kernel (``models/_kernels.c``), False when they
+#: run through the NumPy path below (same numbers, several times slower per block).
+COMPILED = _chain_kernel is not None
+
+
 # --------------------------------------------------------------------------- IIR kernel
 
 _Kernel = Callable[[np.ndarray, np.ndarray, np.ndarray], None]
@@ -254,7 +276,10 @@ class StreamingSOS:
 
     def reset(self) -> None:
         """Return to the zero initial state."""
-        self._zi = np.zeros((self._n_channels, self._sos.shape[0], 2))
+        if not hasattr(self, "_zi"):   # one state array for life: the kernel program holds it
+            self._zi = np.zeros((self._n_channels, self._sos.shape[0], 2))
+            self._program = ((_ST_SOS, self._sos, self._zi),)
+        self._zi.fill(0.0)
         self._last = np.zeros(self._n_channels)
 
     def process(self, block: np.ndarray) -> np.ndarray:
@@ -281,6 +306,13 @@ class StreamingSOS:
     def _process_unchecked(self, x: np.ndarray) -> np.ndarray:
         if x.shape[0] == 0:
             return np.empty((0, self._n_channels))
+        if _chain_kernel is not None:
+            y = x.copy()
+            _chain_kernel(y, self._program)
+            return y
+        return self._process_numpy(x)
+
+    def _process_numpy(self, x: np.ndarray) -> np.ndarray:
         y = x.T.copy()  # (n_channels, n), C order, float64 (checked), filtered in place
         self._kernel(self._sos, y, self._zi)
         return y.T.copy()  # back to (n, n_channels) in C order: cheaper downstream
@@ -383,10 +415,21 @@ class _StreamingWindow:
 
     def reset(self) -> None:
         """Forget all samples (the window is full of zeros again)."""
-        self._ring = np.zeros((self._window, self._n_channels))  # cumulative sums C
-        self._pos = 0  # ring index of the oldest sample, next to be overwritten
-        self._c_last = np.zeros(self._n_channels)  # C at the newest sample
+        if not hasattr(self, "_ring"):   # one set of state arrays for life: the kernel
+            self._ring = np.zeros((self._window, self._n_channels))  # cumulative sums C
+            self._c_last = np.zeros(self._n_channels)  # C at the newest sample
+            # ring index of the oldest sample, next to be overwritten
+            self._pos_cell = np.zeros(1, dtype=np.int64)
+            self._program = ((self._kernel_code, self._ring, self._c_last, self._pos_cell,
+                              float(self._kernel_scale)),)
+        self._ring.fill(0.0)
+        self._c_last.fill(0.0)
+        self._pos_cell[0] = 0
         self._last = np.zeros(self._n_channels)
+
+    @property
+    def _pos(self) -> int:
+        return int(self._pos_cell[0])
 
     def process(self, block: np.ndarray) -> np.ndarray:
         """Process one block.
@@ -424,6 +467,14 @@ class _StreamingWindow:
         n = x.shape[0]
         if n == 0:
             return np.empty((0, self._n_channels))
+        if _chain_kernel is not None:
+            y = x.copy()
+            _chain_kernel(y, self._program)
+            return y
+        return self._process_numpy(x)
+
+    def _process_numpy(self, x: np.ndarray) -> np.ndarray:
+        n = x.shape[0]
         c = self._transform(x)  # becomes the cumulative sums, in place
         w, ring, pos = self._window, self._ring, self._pos
         if n < w - pos:  # fast path: one chunk, no wrap
@@ -431,8 +482,8 @@ class _StreamingWindow:
             np.add.accumulate(c, axis=0, out=c)
             out = c - ring[pos : pos + n]
             ring[pos : pos + n] = c
-            self._pos = pos + n
-            self._c_last = c[-1]
+            self._pos_cell[0] = pos + n
+            self._c_last[...] = c[-1]
             return self._finish(out)
         out = np.empty_like(c)
         start = 0
@@ -448,10 +499,10 @@ class _StreamingWindow:
             if pos == w:  # wrapped: rebase C on its newest value
                 pos = 0
                 ring -= chunk[-1]
-                self._c_last = np.zeros(self._n_channels)
+                self._c_last.fill(0.0)
             else:
-                self._c_last = chunk[-1]
-        self._pos = pos
+                self._c_last[...] = chunk[-1]
+        self._pos_cell[0] = pos
         return self._finish(out)
 
     def _offline(self, x: np.ndarray) -> np.ndarray:  # pragma: no cover - abstract
@@ -470,6 +521,12 @@ class StreamingRMS(_StreamingWindow):
     n_channels : int
         Number of channels, >= 1.
     """
+
+    _kernel_code = 1   # _ST_RMS
+
+    @property
+    def _kernel_scale(self) -> float:
+        return float(self._inv_sqrt_window)
 
     def _transform(self, x: np.ndarray) -> np.ndarray:
         return x * x
@@ -496,6 +553,12 @@ class StreamingMAV(_StreamingWindow):
         Number of channels, >= 1.
     """
 
+    _kernel_code = 2   # _ST_MAV
+
+    @property
+    def _kernel_scale(self) -> float:
+        return float(self._inv_window)
+
     def _transform(self, x: np.ndarray) -> np.ndarray:
         return np.abs(x)
 
@@ -510,12 +573,15 @@ class StreamingMAV(_StreamingWindow):
 class _AbsStage:
     def __init__(self, n_channels: int) -> None:
         self._n_channels = n_channels
+        self._program = ((_ST_ABS,),)
 
     def reset(self) -> None:
         pass
 
     def _process_unchecked(self, x: np.ndarray) -> np.ndarray:
         return np.abs(x)
+
+    _process_numpy = _process_unchecked
 
     def _offline(self, x: np.ndarray) -> np.ndarray:
         return np.abs(x)
@@ -525,12 +591,15 @@ class _ScaleStage:
     def __init__(self, factor: float, n_channels: int) -> None:
         self._factor = factor
         self._n_channels = n_channels
+        self._program = ((_ST_SCALE, float(factor)),)
 
     def reset(self) -> None:
         pass
 
     def _process_unchecked(self, x: np.ndarray) -> np.ndarray:
         return x * self._factor
+
+    _process_numpy = _process_unchecked
 
     def _offline(self, x: np.ndarray) -> np.ndarray:
         return x * self._factor
@@ -681,6 +750,7 @@ class SignalChain:
             self._steps.append({"kind": kind, **params})
         flush()
         self._stages = tuple(stages)
+        self._program = tuple(item for stage in stages for item in stage._program)
         self._last = np.zeros(self._n_channels)
 
     def _make_stage(
@@ -730,10 +800,15 @@ class SignalChain:
         x = _check_block(block, self._n_channels)
         if x.shape[0] == 0:
             return np.empty((0, self._n_channels))
+        if _chain_kernel is not None:   # every stage in one compiled call, in place
+            x = x.copy()  # never hand back (or filter) the caller's own array
+            _chain_kernel(x, self._program)
+            self._last = x[-1].copy()
+            return x
         if not self._stages:
             x = x.copy()  # never hand back the caller's own array
         for stage in self._stages:
-            x = stage._process_unchecked(x)
+            x = stage._process_numpy(x)
         self._last = x[-1].copy()
         return x
 

@@ -15,9 +15,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from handlab.models.compiled import KERNELS as _KERNELS
+
 __all__ = ["HandParams", "GraspObject", "SimHandModel", "FINGERS"]
 
 FINGERS = ("thumb", "index", "middle", "ring", "little")
+
+_means_of_three = _KERNELS.means_of_three if _KERNELS is not None else None
 
 
 @dataclass(frozen=True)
@@ -119,6 +123,9 @@ class SimHandModel:
         v = qdot_joint_rad_s
         out = []
         if j == 3 and len(v) == 3 * len(FINGERS):
+            if _means_of_three is not None and type(v) is list:
+                self.qdot_ref = _means_of_three(v)   # the loop below, compiled
+                return
             # the same values as the general loop below, with comparisons instead of calls
             it = iter(v)
             for a, b, c in zip(it, it, it):

@@ -380,6 +380,7 @@ def test_consecutive_iir_steps_cost_one_filter_call_per_block(monkeypatch, rng):
         ms._public_sosfilt_inplace(sos, x, zi)
 
     monkeypatch.setattr(ms, "_SOSFILT_KERNEL", counting)
+    monkeypatch.setattr(ms, "_chain_kernel", None)     # the NumPy path
     chain = chain_from_steps(
         [{"kind": "notch", "freq_hz": 50}, {"kind": "highpass", "cutoff_hz": 20},
          {"kind": "lowpass", "cutoff_hz": 300, "order": 2}, {"kind": "rms", "window_samples": 5}],
@@ -387,6 +388,17 @@ def test_consecutive_iir_steps_cost_one_filter_call_per_block(monkeypatch, rng):
     )
     chain.process(_emg_like(rng, 10, 2))
     assert calls == [1 + 2 + 1]  # one cascade of notch (1) + highpass (2) + lowpass (1) sections
+
+
+def test_consecutive_iir_steps_are_one_cascade_in_the_compiled_program():
+    chain = chain_from_steps(
+        [{"kind": "notch", "freq_hz": 50}, {"kind": "highpass", "cutoff_hz": 20},
+         {"kind": "lowpass", "cutoff_hz": 300, "order": 2}, {"kind": "rms", "window_samples": 5}],
+        FS, 2,
+    )
+    codes = [stage[0] for stage in chain._program]
+    assert codes == [ms._ST_SOS, ms._ST_RMS]
+    assert chain._program[0][1].shape == (1 + 2 + 1, 6)
 
 
 def test_every_step_kind_streams_like_offline(rng):
