@@ -397,7 +397,139 @@ fail:
     return NULL;
 }
 
+/* hand_closure_step(q, q_ref, q_contact, qdot_ref, dt, q_max, alpha): one step of the
+ * simulated hand's servos, in place on the lists q and q_ref (SimHandModel.step's loop):
+ * the reference integrates its velocity within [0, q_max]; each finger follows it with a
+ * first-order lag, stopped at the object's contact closure. */
+static PyObject *
+hand_closure_step(PyObject *self, PyObject *args)
+{
+    PyObject *q, *q_ref, *qc, *qdot;
+    double dt, qmax, a;
+    if (!PyArg_ParseTuple(args, "O!O!O!O!ddd:hand_closure_step", &PyList_Type, &q, &PyList_Type,
+                          &q_ref, &PyList_Type, &qc, &PyList_Type, &qdot, &dt, &qmax, &a))
+        return NULL;
+    Py_ssize_t n = PyList_GET_SIZE(qdot);
+    if (PyList_GET_SIZE(q) < n || PyList_GET_SIZE(q_ref) < n || PyList_GET_SIZE(qc) < n) {
+        PyErr_SetString(PyExc_ValueError, "q, q_ref and q_contact need one value per finger");
+        return NULL;
+    }
+    for (Py_ssize_t i = 0; i < n; i++) {
+        double v = PyFloat_AsDouble(PyList_GET_ITEM(qdot, i));
+        double r0 = PyFloat_AsDouble(PyList_GET_ITEM(q_ref, i));
+        double c = PyFloat_AsDouble(PyList_GET_ITEM(qc, i));
+        double qi = PyFloat_AsDouble(PyList_GET_ITEM(q, i));
+        if (PyErr_Occurred()) return NULL;
+        double r = r0 + v * dt;
+        r = r < 0.0 ? 0.0 : (r > qmax ? qmax : r);
+        double target = r < c ? r : c;
+        qi = qi + a * (target - qi);
+        PyObject *rf = PyFloat_FromDouble(r), *qf = PyFloat_FromDouble(qi);
+        if (rf == NULL || qf == NULL) {
+            Py_XDECREF(rf);
+            Py_XDECREF(qf);
+            return NULL;
+        }
+        PyList_SetItem(q_ref, i, rf);   /* steals the references, drops the old floats */
+        PyList_SetItem(q, i, qf);
+    }
+    Py_RETURN_NONE;
+}
+
+/* put_group_row(rows, times, n, t, offsets, directions, magnitudes): rows[n][j] = offsets[j]
+ * + directions[j] * magnitudes[j // g], g = n_channels / len(magnitudes) (a 3-axis force per
+ * finger: noise + unit normal x force); times[n] = t. */
+static PyObject *
+put_group_row(PyObject *self, PyObject *args)
+{
+    PyObject *rows_obj, *times_obj, *off, *dir, *mag;
+    Py_ssize_t n;
+    double t;
+    if (!PyArg_ParseTuple(args, "OOndO!O!O!:put_group_row", &rows_obj, &times_obj, &n, &t,
+                          &PyList_Type, &off, &PyList_Type, &dir, &PyList_Type, &mag))
+        return NULL;
+    Py_buffer rv, tv;
+    int f32;
+    if (get_rows(rows_obj, &rv, &f32) < 0) return NULL;
+    if (get_view(times_obj, &tv, 1, 'd', "times") < 0) {
+        PyBuffer_Release(&rv);
+        return NULL;
+    }
+    Py_ssize_t nch = rv.shape[1], groups = PyList_GET_SIZE(mag);
+    if (f32 || groups < 1 || nch % groups != 0 || PyList_GET_SIZE(off) < nch
+        || PyList_GET_SIZE(dir) < nch || n < 0 || n >= rv.shape[0] || n >= tv.shape[0]) {
+        PyErr_Format(PyExc_ValueError, "%zd magnitudes, %zd offsets and %zd directions at row "
+                     "%zd do not fit float64 rows of shape (%zd, %zd)", groups,
+                     PyList_GET_SIZE(off), PyList_GET_SIZE(dir), n, rv.shape[0], nch);
+        goto fail;
+    }
+    Py_ssize_t g = nch / groups;
+    double *row = (double *)rv.buf + n * nch;
+    for (Py_ssize_t j = 0; j < nch; j++) {
+        double o = PyFloat_AsDouble(PyList_GET_ITEM(off, j));
+        double d = PyFloat_AsDouble(PyList_GET_ITEM(dir, j));
+        double m = PyFloat_AsDouble(PyList_GET_ITEM(mag, j / g));
+        if (PyErr_Occurred()) goto fail;
+        row[j] = o + d * m;
+    }
+    ((double *)tv.buf)[n] = t;
+    PyBuffer_Release(&rv);
+    PyBuffer_Release(&tv);
+    Py_RETURN_NONE;
+fail:
+    PyBuffer_Release(&rv);
+    PyBuffer_Release(&tv);
+    return NULL;
+}
+
+/* mix_basis(basis, start, weights, out): out[s, c] = sum over m of basis[start + s, c, m] *
+ * weights[m], summed from m = 0 up (the simulated EMG: each muscle's carrier as a channel
+ * sees it, times the muscle's drive, plus the additive noise). */
+static PyObject *
+mix_basis(PyObject *self, PyObject *args)
+{
+    PyObject *basis_obj, *w_obj, *out_obj;
+    Py_ssize_t start;
+    if (!PyArg_ParseTuple(args, "OnOO:mix_basis", &basis_obj, &start, &w_obj, &out_obj))
+        return NULL;
+    Py_buffer v[3];
+    int nv = 0;
+    if (get_view(basis_obj, &v[nv], 3, 'd', "basis") < 0) return NULL;
+    nv++;
+    if (get_view(w_obj, &v[nv], 1, 'd', "weights") < 0) goto fail;
+    nv++;
+    if (get_view(out_obj, &v[nv], 2, 'd', "out") < 0) goto fail;
+    nv++;
+    Py_ssize_t n = v[2].shape[0], nch = v[0].shape[1], nm = v[0].shape[2];
+    if (v[1].shape[0] != nm || v[2].shape[1] != nch || nm < 1 || start < 0
+        || start + n > v[0].shape[0]) {
+        PyErr_SetString(PyExc_ValueError, "basis (N, n_channels, n_terms), weights (n_terms,) "
+                        "and out (n, n_channels) do not fit");
+        goto fail;
+    }
+    const double *b = (const double *)v[0].buf + start * nch * nm, *w = (const double *)v[1].buf;
+    double *out = (double *)v[2].buf;
+    for (Py_ssize_t j = 0; j < n * nch; j++) {
+        const double *terms = b + j * nm;
+        double acc = terms[0] * w[0];
+        for (Py_ssize_t m = 1; m < nm; m++) acc = acc + terms[m] * w[m];
+        out[j] = acc;
+    }
+    release(v, nv);
+    Py_RETURN_NONE;
+fail:
+    release(v, nv);
+    return NULL;
+}
+
 static PyMethodDef methods[] = {
+    {"mix_basis", mix_basis, METH_VARARGS,
+     "mix_basis(basis, start, weights, out): out = basis[start:start+n] @ weights, summed in "
+     "order."},
+    {"hand_closure_step", hand_closure_step, METH_VARARGS,
+     "hand_closure_step(q, q_ref, q_contact, qdot_ref, dt, q_max, alpha): one servo step."},
+    {"put_group_row", put_group_row, METH_VARARGS,
+     "put_group_row(rows, times, n, t, offsets, directions, magnitudes): a grouped row."},
     {"clip_floats", clip_floats, METH_VARARGS,
      "clip_floats(values, vmax) -> list: clipped to [-vmax, vmax], non-finite values 0.0."},
     {"means_of_three", means_of_three, METH_VARARGS,

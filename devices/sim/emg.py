@@ -14,7 +14,11 @@ from collections.abc import Sequence
 import numpy as np
 from scipy import signal
 
+from handlab.models.compiled import KERNELS as _KERNELS
+
 __all__ = ["EmgSynth"]
+
+_mix_basis = _KERNELS.mix_basis if _KERNELS is not None else None
 
 _CHUNK = 8192
 
@@ -114,4 +118,13 @@ class EmgSynth:
         w = self._weights
         for m, a in enumerate(act):
             w[m] = a * gain
-        return np.dot(self._basis[i:i + n], w)
+        out = np.empty((n, self.n_channels))
+        if _mix_basis is not None:
+            _mix_basis(self._basis, i, w, out)     # the sum below, compiled
+            return out
+        # summed term by term, in order: the same floats whatever BLAS NumPy was built with
+        seg = self._basis[i:i + n]
+        np.multiply(seg[:, :, 0], w[0], out=out)
+        for m in range(1, len(w)):
+            out += seg[:, :, m] * w[m]
+        return out

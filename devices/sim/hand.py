@@ -22,6 +22,7 @@ __all__ = ["HandParams", "GraspObject", "SimHandModel", "FINGERS"]
 FINGERS = ("thumb", "index", "middle", "ring", "little")
 
 _means_of_three = _KERNELS.means_of_three if _KERNELS is not None else None
+_closure_step = _KERNELS.hand_closure_step if _KERNELS is not None else None
 
 
 @dataclass(frozen=True)
@@ -147,12 +148,15 @@ class SimHandModel:
     def step(self) -> None:
         qmax, dt, a = self.p.max_closure_rad, self.dt, self._alpha
         q, q_ref, qc = self.q, self.q_ref, self._q_contact
-        for i, v in enumerate(self.qdot_ref):
-            r = q_ref[i] + v * dt
-            r = 0.0 if r < 0.0 else (qmax if r > qmax else r)
-            q_ref[i] = r
-            target = r if r < qc[i] else qc[i]
-            q[i] += a * (target - q[i])
+        if _closure_step is not None:
+            _closure_step(q, q_ref, qc, self.qdot_ref, dt, qmax, a)   # the loop below, compiled
+        else:
+            for i, v in enumerate(self.qdot_ref):
+                r = q_ref[i] + v * dt
+                r = 0.0 if r < 0.0 else (qmax if r > qmax else r)
+                q_ref[i] = r
+                target = r if r < qc[i] else qc[i]
+                q[i] += a * (target - q[i])
         force = self.force
         if self.obj is None:
             force[0] = force[1] = force[2] = 0.0

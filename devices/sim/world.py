@@ -14,12 +14,17 @@ from __future__ import annotations
 
 import numpy as np
 
+from handlab.models.compiled import KERNELS as _KERNELS
+
 from ..errors import DeviceValueError
 from .emg import EmgSynth
 from .hand import GraspObject, HandParams, SimHandModel
 from .subject import SimSubject, SubjectProfile
 
 __all__ = ["SimWorld"]
+
+# the force sensors' row (noise + normal x force, per finger), compiled where it is built
+_put_group_row = _KERNELS.put_group_row if _KERNELS is not None else None
 
 
 class SimWorld:
@@ -116,19 +121,23 @@ class SimWorld:
         if self._noise_pos >= len(self._force_noise):
             self._force_noise = (self.force_noise_n * self.rng.standard_normal((512, 9))).tolist()
             self._noise_pos = 0
-        f0, f1, f2 = self.hand.force[:3]
         z = self._force_noise[self._noise_pos]
         self._noise_pos += 1
         u = self._normals9
-        # plain floats: nine products are cheaper than three numpy calls per step
         k = self._force_n
         if k == len(self._force_times):
             self._force_rows = np.concatenate([self._force_rows, np.empty_like(self._force_rows)])
             self._force_times = np.concatenate([self._force_times, np.empty_like(self._force_times)])
-        self._force_rows[k] = (z[0] + u[0] * f0, z[1] + u[1] * f0, z[2] + u[2] * f0,
-                               z[3] + u[3] * f1, z[4] + u[4] * f1, z[5] + u[5] * f1,
-                               z[6] + u[6] * f2, z[7] + u[7] * f2, z[8] + u[8] * f2)
-        self._force_times[k] = t1
+        force = self.hand.force
+        if _put_group_row is not None:   # the nine sums below, compiled
+            _put_group_row(self._force_rows, self._force_times, k, t1, z, u, force[:3])
+        else:
+            f0, f1, f2 = force[0], force[1], force[2]
+            # plain floats: nine products are cheaper than three numpy calls per step
+            self._force_rows[k] = (z[0] + u[0] * f0, z[1] + u[1] * f0, z[2] + u[2] * f0,
+                                   z[3] + u[3] * f1, z[4] + u[4] * f1, z[5] + u[5] * f1,
+                                   z[6] + u[6] * f2, z[7] + u[7] * f2, z[8] + u[8] * f2)
+            self._force_times[k] = t1
         self._force_n = k + 1
 
     # -- sensors read here --------------------------------------------------------------------

@@ -282,3 +282,72 @@ def test_a_force_tracking_run_stores_the_same_with_and_without_the_kernels():
     tables = [line.split()[0] for line in out["compiled"][:-1]]
     assert {"streams", "results", "events", "attempts"} <= set(tables)
     assert out["compiled"][:-1] == out["python"][:-1]
+
+
+# ------------------------------------------------------------------- the simulated world
+
+
+@needs_kernels
+def test_the_compiled_servo_step_equals_the_python_step(monkeypatch):
+    import handlab.devices.sim.hand as hand_module
+    from handlab.devices.sim.hand import GraspObject
+
+    hands = {}
+    for mode in ("compiled", "python"):
+        if mode == "python":
+            monkeypatch.setattr(hand_module, "_closure_step", None)
+            monkeypatch.setattr(hand_module, "_means_of_three", None)
+        hand = SimHandModel(HandParams(), 0.01)
+        hand.set_object(GraspObject.from_shape("ball", "sphere", 60.0))
+        r = np.random.default_rng(2)
+        trace = []
+        for k in range(400):
+            if k == 300:
+                hand.held = False
+            hand.command((r.standard_normal(15) * 2.0).tolist())
+            hand.step()
+            trace.append(hand.q + hand.q_ref + hand.force)
+        hands[mode] = trace
+    assert len(hands["compiled"]) == 400
+    for a, b in zip(hands["compiled"], hands["python"]):
+        assert _bits(a) == _bits(b)
+    assert max(max(row[:5]) for row in hands["compiled"]) > 0.1   # the fingers did move
+
+
+@needs_kernels
+def test_the_compiled_force_row_and_emg_mix_equal_the_numpy_ones():
+    rng = np.random.default_rng(4)
+    rows, times = np.zeros((3, 9)), np.zeros(3)
+    z, u, f = rng.standard_normal(9).tolist(), rng.standard_normal(9).tolist(), [0.5, 0.0, 2.5]
+    KERNELS.put_group_row(rows, times, 1, 0.25, z, u, f)
+    want = [z[j] + u[j] * f[j // 3] for j in range(9)]
+    assert _bits(rows[1]) == _bits(want) and times[1] == 0.25
+    assert not rows[0].any() and not rows[2].any()
+    with pytest.raises(ValueError, match="do not fit"):
+        KERNELS.put_group_row(rows, times, 3, 0.0, z, u, f)
+
+    basis = rng.standard_normal((50, 2, 3))
+    w = np.array([0.3, 1.7, 1.0])
+    out = np.empty((10, 2))
+    KERNELS.mix_basis(basis, 7, w, out)
+    seg = basis[7:17]
+    want = (seg[:, :, 0] * w[0] + seg[:, :, 1] * w[1]) + seg[:, :, 2] * w[2]
+    assert _bits(out.ravel()) == _bits(want.ravel())
+    with pytest.raises(ValueError, match="do not fit"):
+        KERNELS.mix_basis(basis, 45, w, out)
+
+
+@needs_kernels
+def test_the_emg_synth_gives_the_same_blocks_in_both_paths(monkeypatch):
+    import handlab.devices.sim.emg as emg_module
+
+    blocks = {}
+    for mode in ("compiled", "python"):
+        if mode == "python":
+            monkeypatch.setattr(emg_module, "_mix_basis", None)
+        synth = emg_module.EmgSynth(1000.0, np.array([[1e-4, 2e-5], [3e-5, 1.2e-4]]),
+                                    np.random.default_rng(9), mains_v=np.array([1e-5, 2e-5]))
+        blocks[mode] = np.concatenate([synth.generate((0.1 * (k % 7), 0.05), 10, 1.0 + k * 1e-4)
+                                       for k in range(1000)])   # past one 8192-sample chunk
+    assert blocks["compiled"].shape == (10000, 2)
+    assert _bits(blocks["compiled"].ravel()) == _bits(blocks["python"].ravel())
