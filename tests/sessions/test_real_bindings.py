@@ -366,9 +366,11 @@ def test_devices_check_on_serial_ports_and_an_unplugged_one(tmp_path: Path, shor
     try:
         path = _aan_session(short_session, tmp_path,
                             f'glove = {{ driver = "soft-glove", port = "{emu.port}" }}')
-        res = check_session_devices(path, seconds=1.5)
+        # the glove streams at 2 Hz: 3 s give 5 or 6 frames whatever the phase of its clock
+        # (1.5 s gave 2 or 3, and a rate needs 3)
+        res = check_session_devices(path, seconds=3.0)
         glove = res["devices"]["glove"]
-        assert res["ok"], res
+        assert res["ok"], res["devices"]["glove"]
         assert glove["ok"] and glove["actuator_answered"]
         assert glove["expected_rate_hz"] == pytest.approx(2.0)
     finally:
