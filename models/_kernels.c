@@ -522,7 +522,64 @@ fail:
     return NULL;
 }
 
+/* synergy_velocities(sigma_input, forces, active_rows, direction_rows, s1, s2, k, gamma, f_c)
+ * -> list or None: SynergyVelocityController.step_values (eqs. 5-6 of paper 002): the dead-
+ * zoned closure level times each active finger's contact gain, times the finger's block of
+ * the synergy direction. None (nothing computed) for what the Python path refuses with its
+ * own message: a count of forces other than the active fingers', or a NaN. */
+static PyObject *
+synergy_velocities(PyObject *self, PyObject *args)
+{
+    double x, s1, s2, k, g, fc;
+    PyObject *forces, *active, *dirs;
+    if (!PyArg_ParseTuple(args, "dO!O!O!ddddd:synergy_velocities", &x, &PyList_Type, &forces,
+                          &PyTuple_Type, &active, &PyList_Type, &dirs, &s1, &s2, &k, &g, &fc))
+        return NULL;
+    Py_ssize_t n_active = PyTuple_GET_SIZE(active), n_fingers = PyList_GET_SIZE(dirs);
+    if (PyList_GET_SIZE(forces) != n_active || isnan(x) || n_fingers > 64) Py_RETURN_NONE;
+    double sigma = x <= s1 ? x - s1 : (x >= s2 ? x - s2 : 0.0);
+    double rates[64];
+    for (Py_ssize_t i = 0; i < n_fingers; i++) rates[i] = 0.0;
+    for (Py_ssize_t a = 0; a < n_active; a++) {
+        Py_ssize_t row = PyLong_AsSsize_t(PyTuple_GET_ITEM(active, a));
+        double f = PyFloat_AsDouble(PyList_GET_ITEM(forces, a));
+        if (PyErr_Occurred()) return NULL;
+        f = fabs(f);
+        if (isnan(f) || row < 0 || row >= n_fingers) Py_RETURN_NONE;
+        double gain = f < fc ? k * (((1.0 - g) / g) * f / fc + 1.0) : k / g;
+        rates[row] = gain * sigma;
+    }
+    Py_ssize_t total = 0;
+    for (Py_ssize_t i = 0; i < n_fingers; i++) {
+        PyObject *r = PyList_GET_ITEM(dirs, i);
+        if (!PyList_Check(r)) {
+            PyErr_SetString(PyExc_TypeError, "direction_rows must be a list of lists");
+            return NULL;
+        }
+        total += PyList_GET_SIZE(r);
+    }
+    PyObject *out = PyList_New(total);
+    if (out == NULL) return NULL;
+    Py_ssize_t j = 0;
+    for (Py_ssize_t i = 0; i < n_fingers; i++) {
+        PyObject *r = PyList_GET_ITEM(dirs, i);
+        for (Py_ssize_t m = 0; m < PyList_GET_SIZE(r); m++) {
+            double d = PyFloat_AsDouble(PyList_GET_ITEM(r, m));
+            PyObject *v = (d == -1.0 && PyErr_Occurred()) ? NULL : PyFloat_FromDouble(rates[i] * d);
+            if (v == NULL) {
+                Py_DECREF(out);
+                return NULL;
+            }
+            PyList_SET_ITEM(out, j++, v);
+        }
+    }
+    return out;
+}
+
 static PyMethodDef methods[] = {
+    {"synergy_velocities", synergy_velocities, METH_VARARGS,
+     "synergy_velocities(sigma_input, forces, active_rows, direction_rows, s1, s2, k, gamma, "
+     "f_c) -> list or None: the synergy controller's joint velocity references."},
     {"mix_basis", mix_basis, METH_VARARGS,
      "mix_basis(basis, start, weights, out): out = basis[start:start+n] @ weights, summed in "
      "order."},

@@ -24,7 +24,11 @@ from typing import Any
 import numpy as np
 
 from .checks import check_finite, check_int, check_nonnegative, check_positive, did_you_mean
+from .compiled import KERNELS as _KERNELS
 from .errors import ModelError
+
+# step_values' arithmetic, compiled (models/_kernels.c), where it is built
+_synergy_velocities = _KERNELS.synergy_velocities if _KERNELS is not None else None
 
 __all__ = [
     "FINGERS",
@@ -380,6 +384,13 @@ class SynergyVelocityController:
 
     def step_values(self, sigma_input: float, finger_force_n: Sequence[float]) -> list[float]:
         """:meth:`step` as a list of floats (the per-tick path: no numpy call)."""
+        if (_synergy_velocities is not None and type(sigma_input) is float
+                and type(finger_force_n) is list):
+            out = _synergy_velocities(sigma_input, finger_force_n, self._active_rows,
+                                      self._direction_rows, self._s1, self._s2, self._k,
+                                      self._gamma, self._f_c)
+            if out is not None:          # None: a NaN or a wrong count, refused below
+                return out
         rates = self._rates(sigma_input, finger_force_n)
         return [r * d for r, row in zip(rates, self._direction_rows) for d in row]
 

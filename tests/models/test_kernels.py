@@ -351,3 +351,43 @@ def test_the_emg_synth_gives_the_same_blocks_in_both_paths(monkeypatch):
                                        for k in range(1000)])   # past one 8192-sample chunk
     assert blocks["compiled"].shape == (10000, 2)
     assert _bits(blocks["compiled"].ravel()) == _bits(blocks["python"].ravel())
+
+
+# --------------------------------------------------------------------- the synergy controller
+
+
+@needs_kernels
+@settings(max_examples=200, deadline=None)
+@given(sigma=st.one_of(st.floats(-3, 3), st.sampled_from([0.0, -0.0, 0.2, 0.8])),
+       forces=st.lists(st.one_of(st.floats(-5, 5), st.sampled_from([0.0, -0.0, 0.1])),
+                       min_size=3, max_size=3),
+       dead_zone=st.tuples(st.floats(-0.5, 0.4), st.floats(0.45, 1.0)))
+def test_the_compiled_synergy_step_equals_the_python_step(sigma, forces, dead_zone):
+    import handlab.models.control as control
+
+    ctrl = control.SynergyVelocityController(k_gain=1.3, gamma=4.0, contact_threshold_n=0.1,
+                                             dead_zone=dead_zone)
+    got = ctrl.step_values(sigma, forces)
+    saved, control._synergy_velocities = control._synergy_velocities, None
+    try:
+        want = ctrl.step_values(sigma, forces)
+    finally:
+        control._synergy_velocities = saved
+    assert len(got) == 15
+    assert _bits(got) == _bits(want)
+
+
+@needs_kernels
+def test_the_compiled_synergy_step_leaves_nan_and_wrong_counts_to_the_python_errors():
+    from handlab.models.control import SynergyVelocityController
+    from handlab.models.errors import ModelError
+
+    ctrl = SynergyVelocityController(k_gain=1.0, gamma=4.0, contact_threshold_n=0.1)
+    with pytest.raises(ModelError, match="NaN"):
+        ctrl.step_values(math.nan, [0.0, 0.0, 0.0])
+    with pytest.raises(ModelError, match="NaN"):
+        ctrl.step_values(0.9, [0.0, math.nan, 0.0])
+    with pytest.raises(ModelError, match="one force per active finger"):
+        ctrl.step_values(0.9, [0.0, 0.0])
+    assert KERNELS.synergy_velocities(0.9, [0.0, 0.0], (0, 1, 2), [[1.0]] * 5, 0.2, 0.8, 1.0,
+                                      4.0, 0.1) is None
