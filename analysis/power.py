@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import logging
 import math
+import os
 import tomllib
 from collections.abc import Sequence
 from pathlib import Path
@@ -123,9 +124,15 @@ def _check_sizes(sizes: Sequence[int], n_population: int | None) -> list[int]:
 
 
 def simulated_power(tests: list[SubjectTests], sizes: Sequence[int], draws: int,
-                    seed: int) -> pd.DataFrame:
+                    seed: int, *, workers: int | None = 1,
+                    scheduler: str | None = None) -> pd.DataFrame:
     """Power of every test for each cohort size, from ``draws`` cohorts drawn without
     replacement from the tests' subjects.
+
+    Each (cohort size, test) pair is one task, which draws its cohorts from its own generator
+    (seeded ``[seed, 0x504F57, n]``, so every test sees the same cohorts of a size): the tasks
+    run on ``workers`` local processes (None: every core; 1: in this process) or on the Dask
+    cluster at ``scheduler``, and the table is the same whatever runs them.
 
     Returns
     -------
@@ -136,29 +143,93 @@ def simulated_power(tests: list[SubjectTests], sizes: Sequence[int], draws: int,
     """
     if isinstance(draws, bool) or not isinstance(draws, int) or draws < 1:
         raise AnalysisError(f"--draws: expected a whole number >= 1; got {draws!r}")
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int)
+                                or workers < 1):
+        raise AnalysisError(f"--workers: expected a whole number >= 1; got {workers!r}")
     n_pop = len(tests[0].subjects)
     sizes = _check_sizes(sizes, n_pop)
-    records = []
-    for n in sizes:
-        rng = np.random.default_rng([int(seed), 0x504F57, n])
-        cohorts = [rng.choice(n_pop, size=n, replace=False) for _ in range(draws)]
-        for t in tests:
-            sig = dict.fromkeys(t.effects, 0)
-            lost = 0
-            for rows in cohorts:
-                try:
-                    ps = t.decide(rows)
-                except Excluded:
-                    lost += 1
-                    continue
-                for e, p in ps.items():
-                    sig[e] += int(p < t.alpha)
-            for e in t.effects:
-                lo, hi = clopper_pearson(sig[e], draws)
-                records.append(dict(analysis=t.analysis, effect=e, n=n, draws=draws,
-                                    significant=sig[e], power=sig[e] / draws, ci_low=lo,
-                                    ci_high=hi, lost=lost, lost_share=lost / draws))
+    pairs = [(t, n, draws, int(seed), n_pop) for n in sizes for t in tests]
+    if scheduler is not None:
+        parts = _pairs_on_dask(pairs, scheduler)
+    else:
+        n_workers = min(workers if workers is not None else (os.cpu_count() or 1), len(pairs))
+        parts = _pairs_local(pairs, n_workers)
+    records = [r for part in parts for r in part]
     return pd.DataFrame(records, columns=POWER_COLUMNS)
+
+
+def _pair_power(t: SubjectTests, n: int, draws: int, seed: int,
+                n_pop: int) -> list[dict[str, Any]]:
+    """The power rows of one test at one cohort size (one task of :func:`simulated_power`)."""
+    rng = np.random.default_rng([seed, 0x504F57, n])
+    cohorts = [rng.choice(n_pop, size=n, replace=False) for _ in range(draws)]
+    sig = dict.fromkeys(t.effects, 0)
+    lost = 0
+    for rows in cohorts:
+        try:
+            ps = t.decide(rows)
+        except Excluded:
+            lost += 1
+            continue
+        for e, p in ps.items():
+            sig[e] += int(p < t.alpha)
+    records = []
+    for e in t.effects:
+        lo, hi = clopper_pearson(sig[e], draws)
+        records.append(dict(analysis=t.analysis, effect=e, n=n, draws=draws,
+                            significant=sig[e], power=sig[e] / draws, ci_low=lo, ci_high=hi,
+                            lost=lost, lost_share=lost / draws))
+    return records
+
+
+def _pair_power_args(args: tuple[Any, ...]) -> list[dict[str, Any]]:
+    return _pair_power(*args)
+
+
+def _pairs_local(pairs: list[tuple[Any, ...]], workers: int) -> list[list[dict[str, Any]]]:
+    """Run the tasks on ``workers`` processes forked from a server that has loaded this
+    module (1: here). A pool that breaks (a worker killed) leaves its unfinished tasks to this
+    process, so the table is still complete and the same."""
+    if workers <= 1:
+        return [_pair_power(*p) for p in pairs]
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+    from concurrent.futures.process import BrokenProcessPool
+
+    context = multiprocessing.get_context("forkserver")
+    context.set_forkserver_preload([__name__])
+    out: list[list[dict[str, Any]] | None] = [None] * len(pairs)
+    try:
+        with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
+            # the biggest cohorts first, so that the last task to finish is a short one
+            order = sorted(range(len(pairs)), key=lambda i: -pairs[i][1])
+            futures = {i: pool.submit(_pair_power_args, pairs[i]) for i in order}
+            for i, fut in futures.items():
+                out[i] = fut.result()
+    except BrokenProcessPool:
+        logger.warning("a power worker process died; drawing its cohorts in this process")
+    return [part if part is not None else _pair_power(*pairs[i]) for i, part in enumerate(out)]
+
+
+def _pairs_on_dask(pairs: list[tuple[Any, ...]],
+                   scheduler: str) -> list[list[dict[str, Any]]]:
+    """Run the tasks on the Dask cluster at ``scheduler`` (which re-runs a task whose worker
+    dies)."""
+    try:
+        from distributed import Client
+    except ImportError:
+        raise AnalysisError("--scheduler needs Dask distributed; install it with "
+                            "pip install 'handlab[cluster]'") from None
+    try:
+        client = Client(scheduler)
+    except (OSError, TimeoutError) as exc:
+        raise AnalysisError(f"--scheduler {scheduler}: cannot reach a Dask scheduler there "
+                            f"({exc})") from None
+    try:
+        futures = [client.submit(_pair_power, *p, pure=False) for p in pairs]
+        return client.gather(futures)
+    finally:
+        client.close()
 
 
 def smallest_n(table: pd.DataFrame, column: str = "power") -> pd.DataFrame:

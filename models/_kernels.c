@@ -311,8 +311,10 @@ put_row(PyObject *self, PyObject *args)
     double t;
     if (!PyArg_ParseTuple(args, "OOndO:put_row", &rows_obj, &times_obj, &n, &t, &row))
         return NULL;
-    if (!PyList_CheckExact(row) && !PyTuple_CheckExact(row)) {
-        PyErr_SetString(PyExc_TypeError, "row must be a list or a tuple");
+    /* a list or tuple of numbers, or one number (a one-channel stream) */
+    int scalar = PyFloat_CheckExact(row) || PyLong_CheckExact(row);
+    if (!scalar && !PyList_CheckExact(row) && !PyTuple_CheckExact(row)) {
+        PyErr_SetString(PyExc_TypeError, "row must be a list, a tuple or a number");
         return NULL;
     }
     Py_buffer rv, tv;
@@ -323,10 +325,11 @@ put_row(PyObject *self, PyObject *args)
         return NULL;
     }
     Py_ssize_t nch = rv.shape[1];
-    PyObject **items = PySequence_Fast_ITEMS(row);
-    if (PySequence_Fast_GET_SIZE(row) != nch || n < 0 || n >= rv.shape[0] || n >= tv.shape[0]) {
+    PyObject **items = scalar ? &row : PySequence_Fast_ITEMS(row);
+    Py_ssize_t size = scalar ? 1 : PySequence_Fast_GET_SIZE(row);
+    if (size != nch || n < 0 || n >= rv.shape[0] || n >= tv.shape[0]) {
         PyErr_Format(PyExc_ValueError, "a row of %zd values at %zd does not fit rows of shape "
-                     "(%zd, %zd)", PySequence_Fast_GET_SIZE(row), n, rv.shape[0], nch);
+                     "(%zd, %zd)", size, n, rv.shape[0], nch);
         goto fail;
     }
     for (Py_ssize_t c = 0; c < nch; c++) {

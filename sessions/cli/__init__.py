@@ -625,7 +625,11 @@ def _power_simulated(args: argparse.Namespace) -> tuple[object, list[dict]]:
                            notes=[*notes, f"No power: {exc}"], overwrite=True,
                            calibration=calibration)
         return None, []
-    table = simulated_power(tests, args.n, args.draws, seed)
+    t1 = time.monotonic()
+    table = simulated_power(tests, args.n, args.draws, seed, workers=args.workers,
+                            scheduler=args.scheduler)
+    say(f"power: {args.draws} cohorts per size for {len(tests)} analyses and "
+        f"{len(set(args.n))} cohort sizes, on {pop.engine}, in {time.monotonic() - t1:.1f} s")
     notes += [f"Report section {s!r} decides nothing across subjects: no power for it."
               for s in without]
     write_power_report(args.out, title=f"handlab power: {pop.identity['protocol_id']}",

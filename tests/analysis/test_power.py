@@ -217,3 +217,25 @@ def test_a_pilot_test_with_too_few_complete_subjects_is_left_out_and_named():
     assert set(table["analysis"]) == {"anova sse_n2"}
     assert table.attrs["skipped"] == ["anova settling_time_s: the pilot has 1 subjects with a "
                                       "value in every cell; an analytic power needs at least 3"]
+
+
+def test_the_draws_give_the_same_table_on_one_process_on_worker_processes_and_on_dask():
+    trials = _force_trials(30, 11, object_effect=0.3)
+    tests, _ = subject_tests(PROTOCOL, trials, _subjects(trials))
+    here = simulated_power(tests, [4, 6, 8], draws=50, seed=3, workers=1)
+    assert len(here) > 0 and here["significant"].sum() > 0
+    pd.testing.assert_frame_equal(here, simulated_power(tests, [4, 6, 8], draws=50, seed=3,
+                                                        workers=2))
+    distributed = pytest.importorskip("distributed")
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  host="127.0.0.1", dashboard_address=None) as cluster:
+        on_dask = simulated_power(tests, [4, 6, 8], draws=50, seed=3,
+                                  scheduler=cluster.scheduler_address)
+    pd.testing.assert_frame_equal(here, on_dask)
+
+
+def test_a_bad_worker_count_for_the_draws_is_refused():
+    trials = _force_trials(6, 11)
+    tests, _ = subject_tests(PROTOCOL, trials, _subjects(trials))
+    with pytest.raises(AnalysisError, match=r"--workers: expected a whole number >= 1; got 0"):
+        simulated_power(tests, [2], draws=5, seed=0, workers=0)

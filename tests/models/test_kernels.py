@@ -208,7 +208,13 @@ def test_recorder_rows_and_blocks_are_stored_as_numpy_would(dtype, monkeypatch):
             buf.append_row(0.01 * i + 0.005, [1e-40, -0.0, float(r.standard_normal())])
             k = int(r.integers(0, 12))
             buf.append_block(np.arange(k) * 1e-3 + i, r.standard_normal((k, 3)))
+        one = _Buffer(1, "s", ["on_s"], None, dtype, capacity=2)
+        for i in range(5):
+            one.append_row(0.1 * i, 0.25 * i if i % 2 else i)      # plain numbers
         bufs[mode] = buf
+        bufs[mode + "-one"] = one
+    assert bufs["compiled-one"].data[:5, 0].tolist() == [0.0, 0.25, 2.0, 0.75, 4.0]
+    assert np.array_equal(bufs["compiled-one"].data[:5], bufs["numpy-one"].data[:5])
     a, b = bufs["compiled"], bufs["numpy"]
     assert a.n == b.n > 60
     assert a.data.dtype == dtype
