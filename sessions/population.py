@@ -102,7 +102,8 @@ _SIMULATOR_CODE = ("models", "devices", "protocols", "sessions/runner.py", "sess
 @functools.lru_cache(maxsize=1)
 def simulator_sha256() -> str:
     """sha256 of the source of the code that simulates a population subject (every ``.py``
-    file of :data:`_SIMULATOR_CODE`, by relative path and content, in sorted order), as it was
+    and ``.c`` file of :data:`_SIMULATOR_CODE`, by relative path and content, in sorted
+    order: the compiled kernels' source counts as the Python's does), as it was
     when this module was imported (close to when the code that runs was loaded; a worker
     process inherits its parent's value or computes its own when it imports this module)."""
     return _code_sha256(Path(__file__).resolve().parents[1])
@@ -112,7 +113,8 @@ def _code_sha256(root: Path) -> str:
     files: list[Path] = []
     for part in _SIMULATOR_CODE:
         path = root / part
-        files += sorted(path.rglob("*.py")) if path.is_dir() else [path]
+        files += (sorted(f for f in path.rglob("*") if f.suffix in (".py", ".c"))
+                  if path.is_dir() else [path])
     h = hashlib.sha256()
     for f in sorted(files, key=lambda f: f.relative_to(root).as_posix()):
         h.update(f.relative_to(root).as_posix().encode() + b"\0")

@@ -131,9 +131,15 @@ def test_the_simulator_hash_follows_the_simulating_code_only(tmp_path: Path):
     cli = copy / "sessions" / "cli" / "__init__.py"
     cli.write_text(cli.read_text() + "\n# a comment\n")
     assert population._code_sha256(copy) == base           # the CLI does not simulate
+    (copy / "models" / "_kernels.so").write_bytes(b"built")   # what a build leaves: not hashed
+    assert population._code_sha256(copy) == base
+    kernels = copy / "models" / "_kernels.c"                  # the compiled kernels' source
+    kernels.write_text(kernels.read_text() + "\n/* a comment */\n")
+    with_c = population._code_sha256(copy)
+    assert with_c != base
     world = copy / "devices" / "sim" / "world.py"
     world.write_text(world.read_text() + "\n# a comment\n")
-    assert population._code_sha256(copy) != base
+    assert population._code_sha256(copy) not in (base, with_c)
 
 
 def test_a_worker_running_other_code_refuses_the_subject(tiny: Path, tmp_path: Path):
