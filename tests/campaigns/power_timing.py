@@ -5,7 +5,8 @@ Each engine runs the same command (same session script, population size, cohort 
 draws) into a folder of its own, its population simulated from scratch; the command is timed
 from the start of its process to its end, so the time holds the population, the draws, the
 report and handlab's start. The script then compares the engines' ``power.csv`` byte for
-byte. This is a measurement, not a test: the figures depend on the machine and its load (run
+byte, and prints the command's own times of its two phases (the population; the cohort draws).
+This is a measurement, not a test: the figures depend on the machine and its load (run
 it on an otherwise idle machine; the issue's figures are for 200 subjects and 1000 draws).
 Run::
 
@@ -63,6 +64,9 @@ def measure(session: Path, out: Path, population: int, sizes: str, draws: int,
         lines.append(f"{engine_label(name):24s} {population} subjects, {draws} draws per n: "
                      f"{wall:8.1f} s  "
                      f"({wall / 60.0:5.1f} min)  speed-up over the first {base / wall:4.2f}x")
+        # the command's own account of its two phases: the population, then the draws
+        lines += [f"    {line.strip()}" for line in done.stderr.splitlines()
+                  if line.startswith(("population ", "power: "))]
     if len(tables) == len(engines):
         first = next(iter(tables.values()))
         same = all(t == first for t in tables.values())
