@@ -217,6 +217,7 @@ def _pairs_on_dask(pairs: list[tuple[Any, ...]],
     dies)."""
     try:
         from distributed import Client
+        from distributed.scheduler import KilledWorker
     except ImportError:
         raise AnalysisError("--scheduler needs Dask distributed; install it with "
                             "pip install 'handlab[cluster]'") from None
@@ -227,7 +228,12 @@ def _pairs_on_dask(pairs: list[tuple[Any, ...]],
                             f"({exc})") from None
     try:
         futures = [client.submit(_pair_power, *p, pure=False) for p in pairs]
-        return client.gather(futures)
+        try:
+            return client.gather(futures)
+        except KilledWorker as exc:
+            raise AnalysisError(f"--scheduler {scheduler}: the Dask workers drawing cohorts "
+                                f"died too often ({exc}); run the command again (the "
+                                "population is kept)") from None
     finally:
         client.close()
 
