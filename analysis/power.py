@@ -215,17 +215,11 @@ def _pairs_on_dask(pairs: list[tuple[Any, ...]],
                    scheduler: str) -> list[list[dict[str, Any]]]:
     """Run the tasks on the Dask cluster at ``scheduler`` (which re-runs a task whose worker
     dies)."""
-    try:
-        from distributed import Client
-        from distributed.scheduler import KilledWorker
-    except ImportError:
-        raise AnalysisError("--scheduler needs Dask distributed; install it with "
-                            "pip install 'handlab[cluster]'") from None
-    try:
-        client = Client(scheduler)
-    except (OSError, TimeoutError) as exc:
-        raise AnalysisError(f"--scheduler {scheduler}: cannot reach a Dask scheduler there "
-                            f"({exc})") from None
+    from handlab.sessions.population import dask_client
+
+    client = dask_client(scheduler, AnalysisError)
+    from distributed.scheduler import KilledWorker
+
     try:
         futures = [client.submit(_pair_power, *p, pure=False) for p in pairs]
         try:

@@ -302,6 +302,18 @@ get_rows(PyObject *obj, Py_buffer *view, int *is_f32)
     return 0;
 }
 
+/* The rows and the times of a recording buffer, both acquired (or neither, with an error). */
+static int
+get_rows_times(PyObject *rows_obj, PyObject *times_obj, Py_buffer *v, int *is_f32)
+{
+    if (get_rows(rows_obj, &v[0], is_f32) < 0) return -1;
+    if (get_view(times_obj, &v[1], 1, 'd', "times") < 0) {
+        PyBuffer_Release(&v[0]);
+        return -1;
+    }
+    return 0;
+}
+
 /* put_row(rows, times, n, t, row): rows[n] = row (a list or tuple of numbers), times[n] = t. */
 static PyObject *
 put_row(PyObject *self, PyObject *args)
@@ -317,34 +329,29 @@ put_row(PyObject *self, PyObject *args)
         PyErr_SetString(PyExc_TypeError, "row must be a list, a tuple or a number");
         return NULL;
     }
-    Py_buffer rv, tv;
+    Py_buffer v[2];
     int f32;
-    if (get_rows(rows_obj, &rv, &f32) < 0) return NULL;
-    if (get_view(times_obj, &tv, 1, 'd', "times") < 0) {
-        PyBuffer_Release(&rv);
-        return NULL;
-    }
-    Py_ssize_t nch = rv.shape[1];
+    if (get_rows_times(rows_obj, times_obj, v, &f32) < 0) return NULL;
+    Py_buffer *rv = &v[0], *tv = &v[1];
+    Py_ssize_t nch = rv->shape[1];
     PyObject **items = scalar ? &row : PySequence_Fast_ITEMS(row);
     Py_ssize_t size = scalar ? 1 : PySequence_Fast_GET_SIZE(row);
-    if (size != nch || n < 0 || n >= rv.shape[0] || n >= tv.shape[0]) {
+    if (size != nch || n < 0 || n >= rv->shape[0] || n >= tv->shape[0]) {
         PyErr_Format(PyExc_ValueError, "a row of %zd values at %zd does not fit rows of shape "
-                     "(%zd, %zd)", size, n, rv.shape[0], nch);
+                     "(%zd, %zd)", size, n, rv->shape[0], nch);
         goto fail;
     }
     for (Py_ssize_t c = 0; c < nch; c++) {
         double x = PyFloat_AsDouble(items[c]);
         if (x == -1.0 && PyErr_Occurred()) goto fail;
-        if (f32) ((float *)rv.buf)[n * nch + c] = (float)x;
-        else ((double *)rv.buf)[n * nch + c] = x;
+        if (f32) ((float *)rv->buf)[n * nch + c] = (float)x;
+        else ((double *)rv->buf)[n * nch + c] = x;
     }
-    ((double *)tv.buf)[n] = t;
-    PyBuffer_Release(&rv);
-    PyBuffer_Release(&tv);
+    ((double *)tv->buf)[n] = t;
+    release(v, 2);
     Py_RETURN_NONE;
 fail:
-    PyBuffer_Release(&rv);
-    PyBuffer_Release(&tv);
+    release(v, 2);
     return NULL;
 }
 
@@ -360,10 +367,8 @@ put_block(PyObject *self, PyObject *args)
         return NULL;
     Py_buffer v[4];
     int nv = 0, f32;
-    if (get_rows(rows_obj, &v[0], &f32) < 0) return NULL;
-    nv++;
-    if (get_view(times_obj, &v[nv], 1, 'd', "times") < 0) goto fail;
-    nv++;
+    if (get_rows_times(rows_obj, times_obj, v, &f32) < 0) return NULL;
+    nv = 2;
     if (PyObject_GetBuffer(t_obj, &v[nv], PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) < 0) goto fail;
     nv++;
     if (PyObject_GetBuffer(block_obj, &v[nv], PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) < 0) goto fail;
@@ -451,23 +456,20 @@ put_group_row(PyObject *self, PyObject *args)
     if (!PyArg_ParseTuple(args, "OOndO!O!O!:put_group_row", &rows_obj, &times_obj, &n, &t,
                           &PyList_Type, &off, &PyList_Type, &dir, &PyList_Type, &mag))
         return NULL;
-    Py_buffer rv, tv;
+    Py_buffer v[2];
     int f32;
-    if (get_rows(rows_obj, &rv, &f32) < 0) return NULL;
-    if (get_view(times_obj, &tv, 1, 'd', "times") < 0) {
-        PyBuffer_Release(&rv);
-        return NULL;
-    }
-    Py_ssize_t nch = rv.shape[1], groups = PyList_GET_SIZE(mag);
+    if (get_rows_times(rows_obj, times_obj, v, &f32) < 0) return NULL;
+    Py_buffer *rv = &v[0], *tv = &v[1];
+    Py_ssize_t nch = rv->shape[1], groups = PyList_GET_SIZE(mag);
     if (f32 || groups < 1 || nch % groups != 0 || PyList_GET_SIZE(off) < nch
-        || PyList_GET_SIZE(dir) < nch || n < 0 || n >= rv.shape[0] || n >= tv.shape[0]) {
+        || PyList_GET_SIZE(dir) < nch || n < 0 || n >= rv->shape[0] || n >= tv->shape[0]) {
         PyErr_Format(PyExc_ValueError, "%zd magnitudes, %zd offsets and %zd directions at row "
                      "%zd do not fit float64 rows of shape (%zd, %zd)", groups,
-                     PyList_GET_SIZE(off), PyList_GET_SIZE(dir), n, rv.shape[0], nch);
+                     PyList_GET_SIZE(off), PyList_GET_SIZE(dir), n, rv->shape[0], nch);
         goto fail;
     }
     Py_ssize_t g = nch / groups;
-    double *row = (double *)rv.buf + n * nch;
+    double *row = (double *)rv->buf + n * nch;
     for (Py_ssize_t j = 0; j < nch; j++) {
         double o = PyFloat_AsDouble(PyList_GET_ITEM(off, j));
         double d = PyFloat_AsDouble(PyList_GET_ITEM(dir, j));
@@ -475,13 +477,11 @@ put_group_row(PyObject *self, PyObject *args)
         if (PyErr_Occurred()) goto fail;
         row[j] = o + d * m;
     }
-    ((double *)tv.buf)[n] = t;
-    PyBuffer_Release(&rv);
-    PyBuffer_Release(&tv);
+    ((double *)tv->buf)[n] = t;
+    release(v, 2);
     Py_RETURN_NONE;
 fail:
-    PyBuffer_Release(&rv);
-    PyBuffer_Release(&tv);
+    release(v, 2);
     return NULL;
 }
 
@@ -606,7 +606,8 @@ static PyMethodDef methods[] = {
 
 static struct PyModuleDef module = {
     PyModuleDef_HEAD_INIT, "_kernels",
-    "Compiled per-block kernels of the streaming signal chain.", -1, methods,
+    "Compiled kernels of the control tick (see models/_kernels.c).", -1, methods,
+    NULL, NULL, NULL, NULL,
 };
 
 PyMODINIT_FUNC

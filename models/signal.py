@@ -201,6 +201,18 @@ _ST_SOS, _ST_RMS, _ST_MAV, _ST_ABS, _ST_SCALE = range(5)
 _chain_kernel: Callable[[np.ndarray, tuple[Any, ...]], None] | None = (
     _compiled.KERNELS.chain_inplace if _compiled.KERNELS is not None else None)
 
+def _process_stage(stage: Any, x: np.ndarray) -> np.ndarray:
+    """One streaming stage (:class:`StreamingSOS`, :class:`StreamingRMS`, :class:`StreamingMAV`)
+    on a checked block: through the compiled kernel, else its NumPy path."""
+    if x.shape[0] == 0:
+        return np.empty((0, stage._n_channels))
+    if _chain_kernel is None:
+        return stage._process_numpy(x)
+    y = x.copy()
+    _chain_kernel(y, stage._program)
+    return y
+
+
 #: True when blocks run through the compiled kernel (``models/_kernels.c``), False when they
 #: run through the NumPy path below (same numbers, several times slower per block).
 COMPILED = _chain_kernel is not None
@@ -304,13 +316,7 @@ class StreamingSOS:
         return self._last.copy()
 
     def _process_unchecked(self, x: np.ndarray) -> np.ndarray:
-        if x.shape[0] == 0:
-            return np.empty((0, self._n_channels))
-        if _chain_kernel is not None:
-            y = x.copy()
-            _chain_kernel(y, self._program)
-            return y
-        return self._process_numpy(x)
+        return _process_stage(self, x)
 
     def _process_numpy(self, x: np.ndarray) -> np.ndarray:
         y = x.T.copy()  # (n_channels, n), C order, float64 (checked), filtered in place
@@ -464,14 +470,7 @@ class _StreamingWindow:
 
     # -----------------------------------------------------------------------------------
     def _process_unchecked(self, x: np.ndarray) -> np.ndarray:
-        n = x.shape[0]
-        if n == 0:
-            return np.empty((0, self._n_channels))
-        if _chain_kernel is not None:
-            y = x.copy()
-            _chain_kernel(y, self._program)
-            return y
-        return self._process_numpy(x)
+        return _process_stage(self, x)
 
     def _process_numpy(self, x: np.ndarray) -> np.ndarray:
         n = x.shape[0]

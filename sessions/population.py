@@ -466,22 +466,30 @@ def _run_local(tasks: Sequence[_SubjectTask], workers: int, summary: PopulationS
     summary.simulated.sort()
 
 
+def dask_client(scheduler: str, error: type[Exception]) -> Any:
+    """A Dask distributed client of the scheduler at ``scheduler``; else ``error``, saying how
+    to install Dask distributed or to start a scheduler there."""
+    try:
+        from distributed import Client
+    except ImportError:
+        raise error("--scheduler needs Dask distributed; install it with "
+                    "pip install 'handlab[cluster]'") from None
+    try:
+        return Client(scheduler)
+    except (OSError, TimeoutError) as exc:
+        raise error(f"--scheduler {scheduler}: cannot reach a Dask scheduler there ({exc}); "
+                    "start one with dask-scheduler and workers with dask-worker "
+                    f"{scheduler}") from None
+
+
 def _run_dask(tasks: Sequence[_SubjectTask], scheduler: str, summary: PopulationSummary,
               say: Callable[[str], None]) -> None:
     """Run ``tasks`` on the Dask cluster at ``scheduler``. The scheduler re-runs the task of a
     worker that dies (up to its ``allowed-failures``); a subject it gives up on is an error."""
-    try:
-        from distributed import Client, as_completed
-        from distributed.scheduler import KilledWorker
-    except ImportError:
-        raise RunError("--scheduler needs Dask distributed; install it with "
-                       "pip install 'handlab[cluster]'") from None
-    try:
-        client = Client(scheduler)
-    except (OSError, TimeoutError) as exc:
-        raise RunError(f"--scheduler {scheduler}: cannot reach a Dask scheduler there ({exc}); "
-                       "start one with dask-scheduler and workers with dask-worker "
-                       f"{scheduler}") from None
+    client = dask_client(scheduler, RunError)
+    from distributed import as_completed
+    from distributed.scheduler import KilledWorker
+
     token = secrets.token_hex(4)
     try:
         futures = {client.submit(_simulate_subject, t, pure=False,

@@ -158,25 +158,20 @@ def test_hand_limits_clip_through_the_kernel_and_refuse_non_numbers():
 # --------------------------------------------------------------------- the simulated hand
 
 
-def _means_python(v: list[float]) -> list[float]:
-    out = []
-    it = iter(v)
-    for a, b, c in zip(it, it, it):
-        m = (a + b + c) / 3.0
-        if m < a and m < b and m < c:
-            m = min(a, b, c)
-        elif m > a and m > b and m > c:
-            m = max(a, b, c)
-        out.append(m)
-    return out
-
-
 @needs_kernels
 @settings(max_examples=300, deadline=None)
 @given(values=st.lists(st.one_of(st.floats(-10, 10), st.sampled_from([0.1, 0.3, -0.0, 3.0])),
                        min_size=15, max_size=15))
 def test_the_compiled_finger_means_equal_the_python_means(values):
-    assert _bits(KERNELS.means_of_three(values)) == _bits(_means_python(values))
+    import handlab.devices.sim.hand as hand_module
+
+    hand = SimHandModel(HandParams(), 0.01)
+    saved, hand_module._means_of_three = hand_module._means_of_three, None
+    try:
+        hand.command(values)                     # the Python loop
+    finally:
+        hand_module._means_of_three = saved
+    assert _bits(KERNELS.means_of_three(values)) == _bits(hand.qdot_ref)
 
 
 @needs_kernels
