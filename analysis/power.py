@@ -182,10 +182,6 @@ def _pair_power(t: SubjectTests, n: int, draws: int, seed: int,
     return records
 
 
-def _pair_power_args(args: tuple[Any, ...]) -> list[dict[str, Any]]:
-    return _pair_power(*args)
-
-
 def _pairs_local(pairs: list[tuple[Any, ...]], workers: int) -> list[list[dict[str, Any]]]:
     """Run the tasks on ``workers`` processes forked from a server that has loaded this
     module (1: here). A pool that breaks (a worker killed) leaves its unfinished tasks to this
@@ -203,7 +199,7 @@ def _pairs_local(pairs: list[tuple[Any, ...]], workers: int) -> list[list[dict[s
         with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
             # the biggest cohorts first, so that the last task to finish is a short one
             order = sorted(range(len(pairs)), key=lambda i: -pairs[i][1])
-            futures = {i: pool.submit(_pair_power_args, pairs[i]) for i in order}
+            futures = {i: pool.submit(_pair_power, *pairs[i]) for i in order}
             for i, fut in futures.items():
                 out[i] = fut.result()
     except BrokenProcessPool:

@@ -69,14 +69,12 @@ class Rig(TypingProtocol):
         """Every actuator to its safe state."""
 
 
-def _no_kernel(*args: Any) -> None:
-    raise TypeError("no compiled kernel")
-
-
-# rows[n] = row and rows[n:n+k] = block, compiled (models/_kernels.c); they refuse (TypeError)
-# what is not a plain row of numbers or a float64 block, which NumPy's assignment then takes
-_put_row = _KERNELS.put_row if _KERNELS is not None else _no_kernel
-_put_block = _KERNELS.put_block if _KERNELS is not None else _no_kernel
+# rows[n] = row and rows[n:n+k] = block, compiled (models/_kernels.c); they refuse (TypeError,
+# ValueError) what is not a plain row of numbers or a float64 block, which NumPy's assignment
+# then takes
+_put_row = _KERNELS.put_row if _KERNELS is not None else None
+_put_block = _KERNELS.put_block if _KERNELS is not None else None
+_REFUSED = (TypeError, ValueError, BufferError)
 
 #: Rows a stream reserves before its first sample (2**20: 1 h at about 290 Hz); a longer or
 #: faster stream grows, so a long trial at a high rate never asks for all its memory at once.
@@ -124,11 +122,14 @@ class _Buffer:
         k = len(t)
         if self.n + k > len(self.t):
             self._grow(self.n + k)
-        try:
-            _put_block(self.data, self.t, self.n, t, data)   # type: ignore[misc]
-        except (TypeError, ValueError, BufferError):
-            # not the float64 arrays the compiled copy takes (or no compiled copy): NumPy's
-            # assignment converts what it can and names what it cannot
+        stored = False
+        if _put_block is not None:
+            try:
+                _put_block(self.data, self.t, self.n, t, data)
+                stored = True
+            except _REFUSED:
+                pass   # NumPy's assignment converts what it can and names what it cannot
+        if not stored:
             self.data[self.n:self.n + k] = data
             self.t[self.n:self.n + k] = t
         self.n += k
@@ -138,9 +139,14 @@ class _Buffer:
     def append_row(self, t: float, row: Any) -> None:
         if self.n >= len(self.t):
             self._grow(self.n + 1)
-        try:
-            _put_row(self.data, self.t, self.n, t, row)   # type: ignore[misc]
-        except (TypeError, ValueError, BufferError):
+        stored = False
+        if _put_row is not None:
+            try:
+                _put_row(self.data, self.t, self.n, t, row)
+                stored = True
+            except _REFUSED:
+                pass
+        if not stored:
             self.data[self.n] = row
             self.t[self.n] = t
         self.n += 1

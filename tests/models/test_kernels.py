@@ -194,8 +194,8 @@ def test_recorder_rows_and_blocks_are_stored_as_numpy_would(dtype, monkeypatch):
     bufs = {}
     for mode in ("compiled", "numpy"):
         if mode == "numpy":
-            monkeypatch.setattr(context, "_put_row", context._no_kernel)
-            monkeypatch.setattr(context, "_put_block", context._no_kernel)
+            monkeypatch.setattr(context, "_put_row", None)
+            monkeypatch.setattr(context, "_put_block", None)
         buf = _Buffer(3, "V", ["a", "b", "c"], None, dtype, capacity=4)   # grows on the way
         r = np.random.default_rng(5)
         for i in range(30):
