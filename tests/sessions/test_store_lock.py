@@ -216,7 +216,12 @@ def test_a_lock_file_that_cannot_be_created_is_a_message(tmp_path, monkeypatch):
 
 def test_readers_work_while_a_session_runs_and_see_committed_trials(tmp_path, short_session,
                                                                     capsys):
-    session = short_session.write(tmp_path)
+    # eight subjects (56 plan entries), so that the session still runs while the readers
+    # verify, export and back up its store: the two-subject run now ends within the readers'
+    # few seconds
+    session = short_session.write(tmp_path, edits=[(
+        'ids = ["sim-01", "sim-02"]', f"ids = {[f'sim-{i:02d}' for i in range(1, 9)]!r}")])
+    n_plan = 4 * N_PLAN
     store = tmp_path / "run.sqlite"
     first = start_run(session, store)
     seen = wait_until(first, store, lambda a: any(
@@ -255,4 +260,4 @@ def test_readers_work_while_a_session_runs_and_see_committed_trials(tmp_path, sh
     out, err = first.communicate(timeout=TIMEOUT_S)
     assert first.returncode == 0, err
     assert running, "the session ended before the readers ran; nothing was shown"
-    assert completed_once(store) == Counter(range(N_PLAN))
+    assert completed_once(store) == Counter(range(n_plan))
