@@ -384,8 +384,10 @@ def _cmd_stats(args: argparse.Namespace) -> int:
     except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as exc:
         raise StatsError(f"{path}: not a readable CSV table ({exc})") from None
     if table.empty:
-        raise StatsError(f"{path}: the table has a header ({', '.join(map(str, table.columns))})"
-                         " but no rows")
+        # a column name with a control character (a line break) is shown escaped, so that the
+        # message stays one line
+        names = [c if c.isprintable() else repr(c) for c in map(str, table.columns)]
+        raise StatsError(f"{path}: the table has a header ({', '.join(names)}) but no rows")
     table.index = range(2, len(table) + 2)   # a row's index label is its line in the file
     try:
         res = rm_anova(table, dv=args.dv, subject=args.subject, within=args.within,

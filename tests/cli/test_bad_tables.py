@@ -122,6 +122,7 @@ def test_stats_anova_never_shows_a_traceback(tmp_path, damages, opts):
     (b"", "not a readable CSV table"),
     (b"\xff\xfe\x00garbage", "not a readable CSV table"),
     (b"subject,object,level_n,rmse\n", "has a header (subject, object, level_n, rmse) but no rows"),
+    (b"\x0b\n", r"has a header ('\x0b') but no rows"),
 ])
 def test_stats_anova_unreadable_or_empty_tables(tmp_path, content, message):
     path = tmp_path / "table.csv"
